@@ -1,0 +1,9 @@
+"""dsbench: compare learned, provably stable dynamical-system motion policies."""
+
+__version__ = "0.1.0"
+
+from dsbench.data import Demo, DemoSet  # noqa: E402
+from dsbench.errors import DsbenchError  # noqa: E402
+from dsbench.learner import Learner, load_model  # noqa: E402
+
+__all__ = ["Demo", "DemoSet", "DsbenchError", "Learner", "load_model", "__version__"]

@@ -1,0 +1,1 @@
+"""Core plugins, loaded through the same plugin manager as installed ones."""

@@ -1,0 +1,208 @@
+"""Evaluation protocol v1 (see docs/protocol.md): one fitted learner scored on one demo set.
+
+An :class:`Evaluation` computes the shared rollouts once, lazily; every metric is an
+:class:`Evaluator` plugin reading from it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Callable
+
+import numpy as np
+
+from dsbench import rollout
+
+PROTOCOL = "v1"
+EXTEND_FACTOR = 5  # `final` and `convergence` roll out 5x the demo length
+N_RANDOM_STARTS = 100
+RANDOM_BOX_SCALE = 1.5
+CONVERGED_FRACTION = 0.01  # of the workspace size
+N_TIMING_CALLS = 2000
+BATCH_SIZE = 10_000
+
+
+@dataclass(frozen=True)
+class Evaluator:
+    """A metric. ``fn(evaluation)`` returns per-demo values (``per_demo``) or one number.
+
+    ``unit`` may use ``{L}`` and ``{T}`` for the data's length and time units.
+    """
+
+    fn: Callable[["Evaluation"], object]
+    per_demo: bool
+    unit: str = ""
+    higher_is_better: bool = False
+    description: str = ""
+
+
+class Evaluation:
+    def __init__(self, learner, demos, *, seed: int = 0, fit_s: float | None = None):
+        self.learner = learner
+        self.demos = demos
+        self.seed = seed
+        self.fit_s = fit_s
+
+    def predict(self, x):
+        return self.learner.predict(x)
+
+    @cached_property
+    def reproductions(self) -> list[np.ndarray]:
+        return rollout.reproduce(self.predict, self.demos)
+
+    @cached_property
+    def tolerance(self) -> float:
+        return CONVERGED_FRACTION * self.demos.workspace_size
+
+    @cached_property
+    def extended_finals(self) -> np.ndarray:
+        """Each reproduction continued to 5x its demo length at the demo's mean dt."""
+        x0 = np.stack([d.x[0] for d in self.demos])
+        mean_dt = np.array([d.t[-1] - d.t[0] for d in self.demos]) / np.array([len(d) - 1 for d in self.demos])
+        steps = EXTEND_FACTOR * max(len(d) for d in self.demos)
+        return rollout.extended(self.predict, x0, mean_dt, steps)
+
+    @cached_property
+    def random_starts(self) -> np.ndarray:
+        lo, hi = self.demos.bounds
+        centre, half = (lo + hi) / 2, (hi - lo) / 2 * RANDOM_BOX_SCALE
+        rng = np.random.default_rng(self.seed)
+        return centre + rng.uniform(-1, 1, size=(N_RANDOM_STARTS, self.demos.dim)) * half
+
+    @cached_property
+    def random_finals(self) -> np.ndarray:
+        mean_dt = np.mean([(d.t[-1] - d.t[0]) / (len(d) - 1) for d in self.demos])
+        steps = EXTEND_FACTOR * max(len(d) for d in self.demos)
+        return rollout.extended(self.predict, self.random_starts, np.full(N_RANDOM_STARTS, mean_dt), steps)
+
+    def run(self, evaluators: dict[str, Evaluator]) -> dict[str, dict]:
+        """{name: {"mean", "std", "values", "unit"}}; an evaluator that does not apply gives NaN."""
+        length, tunit = self.demos.units
+        out = {}
+        for name, ev in evaluators.items():
+            value = ev.fn(self)
+            values = np.atleast_1d(np.asarray(value, dtype=float))
+            with np.errstate(all="ignore"):  # a diverged reproduction scores inf, honestly
+                mean = float(np.mean(values)) if values.size else float("nan")
+                std = float(np.std(values)) if values.size > 1 else 0.0
+            out[name] = {
+                "mean": mean,
+                "std": std,
+                "values": values.tolist() if ev.per_demo else [mean],
+                "unit": ev.unit.format(L=length, T=tunit),
+            }
+        return out
+
+
+def _distance(finals: np.ndarray) -> np.ndarray:
+    with np.errstate(all="ignore"):
+        dist = np.linalg.norm(finals, axis=1)
+    return np.where(np.isfinite(dist), dist, np.inf)
+
+
+# -- the metrics of protocol v1 -----------------------------------------------------------------
+def rmse(ev: Evaluation):
+    from dsbench import metrics
+
+    return [metrics.rmse(r, d.x) for r, d in zip(ev.reproductions, ev.demos)]
+
+
+def dtw(ev: Evaluation):
+    from dsbench import metrics
+
+    return [metrics.dtw(r, d.x) for r, d in zip(ev.reproductions, ev.demos)]
+
+
+def frechet(ev: Evaluation):
+    from dsbench import metrics
+
+    return [metrics.frechet(r, d.x) for r, d in zip(ev.reproductions, ev.demos)]
+
+
+def sea(ev: Evaluation):
+    from dsbench import metrics
+
+    return [metrics.sea(r, d.x) for r, d in zip(ev.reproductions, ev.demos)]
+
+
+def vrmse(ev: Evaluation):
+    out = []
+    for d in ev.demos:
+        err = ev.predict(d.x) - d.xd
+        out.append(float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))))
+    return out
+
+
+def final(ev: Evaluation):
+    return _distance(ev.extended_finals)
+
+
+def convergence(ev: Evaluation):
+    ends = np.concatenate([_distance(ev.extended_finals), _distance(ev.random_finals)])
+    return float(np.mean(ends <= ev.tolerance))
+
+
+def convergence_demos(ev: Evaluation):
+    return float(np.mean(_distance(ev.extended_finals) <= ev.tolerance))
+
+
+def convergence_random(ev: Evaluation):
+    return float(np.mean(_distance(ev.random_finals) <= ev.tolerance))
+
+
+def fit_s(ev: Evaluation):
+    return float("nan") if ev.fit_s is None else ev.fit_s
+
+
+def infer_us(ev: Evaluation):
+    return single_state_us(ev.learner, np.concatenate([d.x for d in ev.demos]))
+
+
+def throughput(ev: Evaluation):
+    return batch_throughput(ev.learner, ev.random_starts)
+
+
+def single_state_us(learner, states: np.ndarray, calls: int = N_TIMING_CALLS) -> float:
+    """Median wall time of one predict on a (1, d) state, in microseconds, over ``calls`` calls."""
+    idx = np.linspace(0, len(states) - 1, calls).astype(int)
+    singles = [states[i : i + 1].copy() for i in idx]
+    for s in singles[:20]:  # warm caches and lazy compilation
+        learner.predict(s)
+    times = np.empty(calls)
+    clock = time.perf_counter_ns
+    for k, s in enumerate(singles):
+        t0 = clock()
+        learner.predict(s)
+        times[k] = clock() - t0
+    return float(np.median(times) / 1e3)
+
+
+def batch_throughput(learner, starts: np.ndarray, size: int = BATCH_SIZE, repeats: int = 5) -> float:
+    """States per second of predict on a batch of ``size`` states (median of ``repeats``)."""
+    rng = np.random.default_rng(0)
+    batch = starts[rng.integers(0, len(starts), size)] * (1 + 0.01 * rng.standard_normal((size, starts.shape[1])))
+    learner.predict(batch)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        learner.predict(batch)
+        times.append(time.perf_counter() - t0)
+    return float(size / np.median(times))
+
+
+EVALUATORS = {
+    "rmse": Evaluator(rmse, True, "{L}", description="root mean squared position error of the reproduction"),
+    "dtw": Evaluator(dtw, True, "{L}", description="tslearn DTW between reproduction and demo"),
+    "frechet": Evaluator(frechet, True, "{L}", description="discrete Fréchet distance"),
+    "sea": Evaluator(sea, True, "{L}²", description="swept error area (2-D, equal arc length)"),
+    "vrmse": Evaluator(vrmse, True, "{L}/{T}", description="velocity RMSE of predict at the demo points"),
+    "final": Evaluator(final, True, "{L}", description="distance to the goal after 5x the demo length"),
+    "convergence": Evaluator(convergence, False, "fraction", True, "reproductions and random starts ending within 1% of the workspace"),
+    "convergence_demos": Evaluator(convergence_demos, False, "fraction", True, "reproductions converged"),
+    "convergence_random": Evaluator(convergence_random, False, "fraction", True, "100 random starts converged"),
+    "fit_s": Evaluator(fit_s, False, "s", description="training wall time"),
+    "infer_us": Evaluator(infer_us, False, "us", description="median single-state predict time"),
+    "throughput": Evaluator(throughput, False, "states/s", True, "batch predict throughput"),
+}
