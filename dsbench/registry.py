@@ -48,7 +48,8 @@ class Registry:
         try:
             return self._entries[name]
         except KeyError:
-            close = difflib.get_close_matches(name, self._entries, n=3)
+            same_case = [n for n in self._entries if n.lower() == name.lower()]
+            close = same_case or difflib.get_close_matches(name, self._entries, n=3)
             hint = f"; did you mean {', '.join(close)}?" if close else ""
             raise UnknownNameError(
                 f"unknown {self.kind[:-1]} {name!r}{hint} (`dsbench plugins` lists what is installed)"

@@ -1,0 +1,33 @@
+"""``dsbench bench``: speed figures printed, never asserted in tests (shared machines are noisy)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from dsbench import provenance, registry
+from dsbench.evaluation import batch_throughput, single_state_us
+from dsbench.runner import check_params, load_dataset
+
+
+def bench(learners: list[str], dataset: str, params: dict[str, dict] | None = None, *, calls: int = 2000) -> dict:
+    params = params or {}
+    calls = max(1000, int(calls))
+    demos = load_dataset(dataset)
+    x, _ = demos.stacked()
+    rows = []
+    for name in learners:
+        cls = registry.learners().get(name)
+        kw = dict(params.get(name, {}))
+        check_params(name, kw)
+        t0 = time.perf_counter()
+        learner = cls(**kw).fit(demos)
+        fit_s = time.perf_counter() - t0
+        lo, hi = demos.bounds
+        starts = lo + np.random.default_rng(0).uniform(0, 1, (256, demos.dim)) * (hi - lo)
+        rows.append({"learner": name, "params": kw, "fit_s": fit_s,
+                     "infer_us": single_state_us(learner, x, calls), "infer_calls": calls,
+                     "throughput": batch_throughput(learner, starts)})
+    return {"dataset": dataset, "machine": provenance.machine(), "git": provenance.git_revision(),
+            "date": provenance.now(), "learners": rows}
