@@ -91,7 +91,7 @@ def _check_finite(arr: np.ndarray, fieldname: str, loc: str) -> None:
         idx = np.argwhere(bad)[0]
         row = int(idx[0])
         col = f", column {int(idx[1])}" if arr.ndim == 2 else ""
-        raise DataError(f"{loc}field {fieldname} has a non-finite value ({arr[tuple(idx)]!r}) at row {row}{col}")
+        raise DataError(f"{loc}field {fieldname} has a non-finite value ({arr[tuple(idx)]!r}) at sample {row}{col}")
 
 
 def _label(demos: "DemoSet", i: int) -> str:

@@ -70,7 +70,7 @@ def _numeric(col, name: str, where: str) -> np.ndarray:
             try:
                 float(value)
             except (TypeError, ValueError):
-                raise DataError(f"{where}: row {row + 2}, column {name!r}: not a number ({value!r})") from None
+                raise DataError(f"{where}: line {row + 2}, column {name!r}: not a number ({value!r})") from None
         raise
 
 

@@ -109,6 +109,7 @@ def make_jobs(learners: list[str], datasets: list[str], seeds: list[int], params
     names = expand_datasets(datasets)
     hashes = {}
     for name in names:
+        load_dataset(name)  # bad data stops the run here, with one line, before any job starts
         if name not in registry.datasets():
             from dsbench.loaders import content_hash
 

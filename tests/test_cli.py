@@ -88,3 +88,12 @@ def test_plugins_command_lists_builtins(cli):
     res = cli("plugins")
     assert res.returncode == 0
     assert "dsbench.builtin.learners 0.1.0 (built-in" in res.stdout and "learners: linear" in res.stdout
+
+
+def test_run_on_bad_data_stops_before_any_job(cli, tmp_path):
+    bad = tmp_path / "demos"
+    bad.mkdir()
+    (bad / "d.csv").write_text("t,x0,x1\n0,1,1\n0.1,0.5\n0.2,0,0\n")  # a short row: a missing value
+    results = tmp_path / "res"
+    one_error_line(cli("run", "-l", "linear", "-d", bad, "--results", results), "d.csv", "non-finite", "sample 1")
+    assert not (results / "rows").exists() or not list((results / "rows").iterdir())

@@ -47,13 +47,13 @@ def test_folder_and_npz(tmp_path):
 
 
 BAD = {
-    "nan": ("t,x0,x1\n0,1,1\n0.1,nan,0.5\n0.2,0,0\n", "non-finite value", "row 1"),
+    "nan": ("t,x0,x1\n0,1,1\n0.1,nan,0.5\n0.2,0,0\n", "non-finite value", "sample 1"),
     "non-increasing time": ("t,x0,x1\n0,1,1\n0.1,0.5,0.5\n0.1,0,0\n", "not strictly increasing", "sample 2"),
     "too short": ("t,x0,x1\n0,0,0\n", "at least 2", "b.csv"),
     "not at goal": (None, "from its goal", "b.csv"),
     "missing column": ("t,x0,x2\n0,1,1\n0.1,0,0\n", "missing column 'x1'", "b.csv"),
     "no time": ("x0,x1\n1,1\n0,0\n", "missing column 't'", "b.csv"),
-    "text value": ("t,x0,x1\n0,1,1\n0.1,abc,0\n", "not a number", "row 3"),
+    "text value": ("t,x0,x1\n0,1,1\n0.1,abc,0\n", "not a number", "line 3"),
     "unreadable": (b"\xff\xfe\x00\x81garbage\x00", "unreadable", "b.csv"),
 }
 
