@@ -12,30 +12,6 @@ from dsbench import registry
 from dsbench.errors import DsbenchError
 
 
-def _parse_value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def parse_params(items: list[str] | None, learners: list[str]) -> dict[str, dict]:
-    """``-p il2s.epochs=200`` → {"il2s": {"epochs": 200}}; ``-p epochs=200`` with one learner."""
-    out: dict[str, dict] = {}
-    for item in items or []:
-        if "=" not in item:
-            raise DsbenchError(f"parameter {item!r} must look like LEARNER.NAME=VALUE")
-        lhs, value = item.split("=", 1)
-        if "." in lhs:
-            learner, name = lhs.split(".", 1)
-        elif len(learners) == 1:
-            learner, name = learners[0], lhs
-        else:
-            raise DsbenchError(f"parameter {item!r}: say which learner, e.g. {learners[0]}.{lhs}={value}")
-        out.setdefault(learner, {})[name] = _parse_value(value)
-    return out
-
-
 # -- commands ------------------------------------------------------------------------------------
 def cmd_plugins(args) -> int:
     from dsbench.plugins import plugin_infos
@@ -80,16 +56,22 @@ def _learner_names(given: list[str] | None) -> list[str]:
 
 
 def cmd_run(args) -> int:
+    from dsbench import sweep as sweeps
+    from dsbench.executors import make_executor
     from dsbench.results import ResultsStore
     from dsbench.runner import make_jobs, run_jobs
 
-    learners = _learner_names(args.learner)
-    params = parse_params(args.param, learners)
-    jobs = make_jobs(learners, args.dataset, args.seed or [0], params)
+    sweep = sweeps.build(args.learner, args.dataset, args.seed, args.param, args.grid, args.config,
+                         default_learners=registry.learners().names())
+    param_sets = sweep.param_sets()
+    jobs = make_jobs(sweep.learners, sweep.datasets, sweep.seeds, param_sets)
     store = ResultsStore(args.results)
-    print(f"dsbench run: {len(jobs)} jobs ({', '.join(learners)} × {len(set(j.dataset for j in jobs))} datasets "
-          f"× {len(args.seed or [0])} seeds) → {store.root}", file=sys.stderr)
-    summary = run_jobs(jobs, store, workers=args.jobs, timeout=args.timeout, retry_failed=args.retry_failed,
+    n_sets = sum(len(v) for v in param_sets.values())
+    print(f"dsbench run: {len(jobs)} jobs ({', '.join(sweep.learners)}: {n_sets} parameter sets × "
+          f"{len(set(j.dataset for j in jobs))} datasets × {len(sweep.seeds)} seeds) → {store.root}", file=sys.stderr)
+    executor = make_executor(args.executor, workers=args.jobs, address=args.address, cpus_per_job=args.cpus_per_job,
+                             memory_per_job_gb=args.memory_per_job)
+    summary = run_jobs(jobs, store, executor=executor, timeout=args.timeout, retry_failed=args.retry_failed,
                        progress=not args.quiet)
     print(summary.line())
     return 0
@@ -128,8 +110,9 @@ def cmd_leaderboard(args) -> int:
 
 def cmd_fit(args) -> int:
     from dsbench.runner import check_params, load_dataset
+    from dsbench.sweep import parse_fixed
 
-    params = parse_params(args.param, [args.learner]).get(args.learner, {})
+    params = parse_fixed(args.param, [args.learner]).get(args.learner, {})
     check_params(args.learner, params)
     cls = registry.learners().get(args.learner)
     demos = load_dataset(args.dataset)
@@ -175,8 +158,10 @@ def cmd_evaluate(args) -> int:
 def cmd_bench(args) -> int:
     from dsbench.bench import bench
 
+    from dsbench.sweep import parse_fixed
+
     learners = _learner_names(args.learner)
-    params = parse_params(args.param, learners)
+    params = parse_fixed(args.param, learners)
     report = bench(learners, args.dataset, params, calls=args.calls)
     if args.json:
         print(json.dumps(report, indent=2))
@@ -207,11 +192,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="fit and score learners × datasets × seeds into the results store")
     p.add_argument("-l", "--learner", action="append", help="learner name (repeatable; default: every installed learner)")
-    p.add_argument("-d", "--dataset", action="append", required=True, help="dataset, group (lasa/six) or CSV/NPZ path")
+    p.add_argument("-d", "--dataset", action="append", help="dataset, group (lasa/six) or CSV/NPZ path (repeatable)")
     p.add_argument("-s", "--seed", action="append", type=int, help="seed (repeatable; default 0)")
     p.add_argument("-p", "--param", action="append", help="hyperparameter override LEARNER.NAME=VALUE (JSON value)")
+    p.add_argument("-g", "--grid", action="append", help="grid axis LEARNER.NAME=V1,V2,... (every combination runs)")
+    p.add_argument("-c", "--config", help="TOML run file naming learners, grids, datasets and seeds")
     p.add_argument("--results", default="results", help="results folder (default: results)")
-    p.add_argument("-j", "--jobs", type=int, default=1, help="jobs in parallel (default 1)")
+    p.add_argument("-j", "--jobs", type=int, default=None, help="jobs in parallel (local default 1; ray: cluster CPUs)")
+    p.add_argument("--executor", default="local", choices=["local", "ray"], help="where jobs run (default local)")
+    p.add_argument("--address", help="Ray cluster address (ray executor; default: start a local Ray)")
+    p.add_argument("--cpus-per-job", type=float, default=1.0, help="CPUs each Ray task declares (default 1)")
+    p.add_argument("--memory-per-job", type=float, default=None, help="GiB of memory each Ray task declares")
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds per job before it is killed (default 1800)")
     p.add_argument("--retry-failed", action="store_true", help="rerun jobs whose stored row failed")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

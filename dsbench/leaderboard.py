@@ -64,6 +64,10 @@ def summary(df: pd.DataFrame, metrics=DEFAULT_METRICS) -> tuple[pd.DataFrame, di
     ranked = [m for m in metrics if m not in ("fit_s", "infer_us", "throughput")]  # accuracy ranks only
     table["mean_rank"] = table[[f"rank_{m}" for m in ranked]].mean(axis=1) if ranked else np.nan
     table = table.sort_values(["mean_rank", "entry"]).reset_index(drop=True)
+    # the best parameter set of each learner: its lowest mean rank (first after the sort)
+    learner_of = {entry_label(l, p): l for l, p in zip(df["learner"], df["params"])}
+    table["learner"] = table["entry"].map(learner_of)
+    table["best"] = ~table["learner"].duplicated()
     return table, units
 
 
@@ -112,7 +116,8 @@ def render(df: pd.DataFrame, fmt_name: str = "md", metrics=DEFAULT_METRICS, deta
     body = []
     for _, r in table.iterrows():
         cells = [f"{fmt(r[m])} ± {fmt(r[m + '_std'])} ({int(r['rank_' + m])})" for m in metrics]
-        body.append([f"**{r['entry']}**", fmt(r["mean_rank"]), f"{r['jobs'] - r['failed']}/{r['jobs']}", *cells])
+        star = " ★" if r["best"] and (table["learner"] == r["learner"]).sum() > 1 else ""
+        body.append([f"**{r['entry']}**{star}", fmt(r["mean_rank"]), f"{r['jobs'] - r['failed']}/{r['jobs']}", *cells])
     main_header = ["learner", "mean rank", "ok jobs", *head]
     detail_header = ["dataset", *detail.columns]
     detail_rows = [[ds, *[f"{fmt(c[0])} ± {fmt(c[1])}" if isinstance(c, tuple) else "–" for c in row]]
@@ -132,7 +137,8 @@ def render(df: pd.DataFrame, fmt_name: str = "md", metrics=DEFAULT_METRICS, deta
     parts = ["# dsbench leaderboard", ""]
     parts += [*(header_lines or []), ""] if header_lines else []
     parts += ["Each cell: mean ± std (rank). Per-demo metrics pool every demo of every dataset and seed;",
-              "`mean rank` averages the accuracy ranks (timings excluded). Protocol: docs/protocol.md.", "",
+              "`mean rank` averages the accuracy ranks (timings excluded); ★ marks each learner's best parameter set.",
+              "Protocol: docs/protocol.md.", "",
               _md_table(main_header, body), "", f"## {detail_metric} per dataset (mean ± std over demos and seeds)", "",
               _md_table(detail_header, detail_rows), ""]
     return "\n".join(parts)

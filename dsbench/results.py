@@ -14,7 +14,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import shutil
 from pathlib import Path
 
 import pandas as pd
@@ -75,15 +74,12 @@ class ResultsStore:
             raise DsbenchError(f"no results in {self.root} (run `dsbench run` first, or pass --results DIR)")
         return pd.concat(frames, ignore_index=True)
 
-    def store_model(self, tmp_path: Path) -> Path:
-        """Move a saved model file into models/ under its content hash; returns the final path."""
+    def store_model(self, data: bytes) -> Path:
+        """Write a model file's bytes under models/<sha256>.npz (atomically); returns the path."""
         self.ensure()
-        digest = hashlib.sha256(Path(tmp_path).read_bytes()).hexdigest()
-        final = self.models_dir / f"{digest}.npz"
-        if final.exists():
-            Path(tmp_path).unlink()
-        else:
-            shutil.move(str(tmp_path), final)
+        final = self.models_dir / f"{hashlib.sha256(data).hexdigest()}.npz"
+        if not final.exists():
+            atomic_write(final, lambda f: f.write(data))
         return final
 
 

@@ -1,19 +1,19 @@
-"""``dsbench run``: learners × datasets × seeds → jobs, each in its own worker process.
+"""``dsbench run``: learners × parameter sets × datasets × seeds → jobs, run by an executor.
 
 The driver alone writes rows (atomically, one file per job), so a worker that raises, hangs past
-the timeout or is killed costs at most its own job, and a killed run resumes where it stopped.
+the timeout or is lost costs at most its own job, and a killed run resumes where it stopped.
+Executors (``dsbench/executors/``) only run jobs: worker processes here, or Ray tasks on a cluster.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing as mp
-import multiprocessing.connection
 import os
+import tempfile
 import time
 import traceback
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from dsbench import provenance, registry
@@ -22,7 +22,7 @@ from dsbench.evaluation import PROTOCOL
 from dsbench.results import ResultsStore
 
 DEFAULT_TIMEOUT = 1800.0
-STARTUP_TIMEOUT = 300.0  # imports and numba compilation of a fresh worker, not charged to a job
+MAX_ATTEMPTS = 2  # a job whose worker is lost (killed, crashed) is run once more, then recorded as failed
 
 
 @dataclass(frozen=True)
@@ -97,15 +97,21 @@ def check_params(learner: str, params: dict) -> None:
         raise DsbenchError(f"learner {learner!r} has no parameter {', '.join(bad)} (valid: {', '.join(sorted(valid))})")
 
 
-def make_jobs(learners: list[str], datasets: list[str], seeds: list[int], params: dict[str, dict] | None = None) -> list[Job]:
+def make_jobs(learners: list[str], datasets: list[str], seeds: list[int],
+              params: dict[str, dict | list[dict]] | None = None) -> list[Job]:
+    """The job list; ``params[learner]`` is one set of overrides or a list of them (a grid)."""
     params = params or {}
     for name in learners:
         registry.learners().entry(name)
     unknown = sorted(set(params) - set(learners))
     if unknown:
         raise UnknownNameError(f"parameters given for {', '.join(unknown)}, which is not among the learners run")
+    param_sets = {}
     for name in learners:
-        check_params(name, params.get(name, {}))
+        sets = params.get(name, {})
+        param_sets[name] = [sets] if isinstance(sets, dict) else list(sets) or [{}]
+        for one in param_sets[name]:
+            check_params(name, one)
     names = expand_datasets(datasets)
     hashes = {}
     for name in names:
@@ -117,13 +123,14 @@ def make_jobs(learners: list[str], datasets: list[str], seeds: list[int], params
     jobs = []
     for learner in learners:
         versions = learner_versions(learner)
-        for dataset in names:
-            for seed in seeds:
-                jobs.append(Job(learner, dataset, int(seed), dict(params.get(learner, {})), versions, hashes.get(dataset, "")))
+        for one in param_sets[learner]:
+            for dataset in names:
+                for seed in seeds:
+                    jobs.append(Job(learner, dataset, int(seed), dict(one), versions, hashes.get(dataset, "")))
     return jobs
 
 
-# -- one job, in a worker process --------------------------------------------------------------
+# -- one job, wherever it runs --------------------------------------------------------------------
 def fit_and_evaluate(learner_name: str, params: dict, dataset: str, seed: int, evaluators=None):
     """Fit one learner on one dataset and score it; returns (learner, demos, fit_s, metrics)."""
     from dsbench.evaluation import Evaluation
@@ -142,21 +149,22 @@ def fit_and_evaluate(learner_name: str, params: dict, dataset: str, seed: int, e
     return learner, demos, fit_s, metrics
 
 
-def _execute(job: dict, models_dir: str) -> dict:
+def execute(job: dict) -> dict:
+    """Run one job (a Job as a dict); never raises. The model comes back as bytes so that a
+    worker on another machine needs no shared disk."""
     try:
         learner, demos, fit_s, metrics = fit_and_evaluate(job["learner"], job["params"], job["dataset"], job["seed"])
-        tmp = Path(models_dir) / f".tmp-{os.getpid()}-{job['seed']}.npz"
-        learner.save(tmp)
-        return {"status": "ok", "metrics": metrics, "fit_s": fit_s, "model_tmp": str(tmp),
+        with tempfile.TemporaryDirectory() as tmp:
+            path = learner.save(Path(tmp) / "model.npz")
+            model = path.read_bytes()
+        return {"status": "ok", "metrics": metrics, "fit_s": fit_s, "model_bytes": model,
                 "params_full": learner.get_params(), "units": list(demos.units), "n_demos": len(demos)}
     except Exception as exc:  # the driver turns this into a failed row
         return {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
 
 
-def _serve(models_dir: str, conn) -> None:
-    """Worker loop: jobs in, results out, until told to stop. A worker is reused across jobs so
-    that heavy imports and numba compilation (tslearn's DTW) are paid once per worker, before its
-    first job's clock starts."""
+def warm_up() -> None:
+    """Pay imports and numba compilation (tslearn's DTW) before a worker's first job is timed."""
     import numpy as np
 
     from dsbench import metrics
@@ -165,59 +173,6 @@ def _serve(models_dir: str, conn) -> None:
     metrics.dtw(warm, warm)
     metrics.frechet(warm, warm)
     registry.registries()
-    conn.send("ready")
-    while True:
-        job = conn.recv()
-        if job is None:
-            return
-        conn.send(_execute(job, models_dir))
-
-
-class _Worker:
-    def __init__(self, ctx, models_dir: str, threads: int):
-        self.conn, child = ctx.Pipe()
-        saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-        for k, v in saved.items():  # share the cores between workers unless the user chose
-            if v is None:
-                os.environ[k] = str(threads)
-        try:
-            self.proc = ctx.Process(target=_serve, args=(models_dir, child), daemon=True)
-            self.proc.start()
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-        child.close()
-        self.job: Job | None = None
-        self.started = 0.0
-
-    def wait_ready(self, timeout: float = STARTUP_TIMEOUT) -> None:
-        if not self.conn.poll(timeout):
-            self.kill()
-            raise DsbenchError(f"a worker process did not start within {timeout:g} s")
-        try:
-            self.conn.recv()
-        except EOFError:
-            raise DsbenchError(f"a worker process died while starting (exit code {self.proc.exitcode})") from None
-
-    def submit(self, job: Job) -> None:
-        self.job, self.started = job, time.monotonic()
-        self.conn.send(asdict(job))
-
-    def kill(self) -> None:
-        self.proc.kill()
-        self.proc.join(5)
-        self.conn.close()
-
-    def close(self) -> None:
-        try:
-            self.conn.send(None)
-        except OSError:
-            pass
-        self.proc.join(5)
-        if self.proc.is_alive():
-            self.proc.kill()
-        self.conn.close()
 
 
 # -- the driver ----------------------------------------------------------------------------------
@@ -228,12 +183,13 @@ class RunSummary:
     ok: int = 0
     failed: int = 0
     seconds: float = 0.0
+    executor: str = "local"
 
     def line(self) -> str:
         ran = self.ok + self.failed
         rate = 60.0 * ran / self.seconds if self.seconds > 0 and ran else 0.0
         return (f"{self.total} jobs: {self.ok} ok, {self.failed} failed, {self.cached} already done; "
-                f"{self.seconds:.1f} s, {rate:.2f} jobs/min")
+                f"{self.seconds:.1f} s, {rate:.2f} jobs/min ({self.executor} executor)")
 
 
 def _row(job: Job, result: dict, duration: float, store: ResultsStore) -> dict:
@@ -241,9 +197,9 @@ def _row(job: Job, result: dict, duration: float, store: ResultsStore) -> dict:
         "key": job.key, "learner": job.learner, "params": json.dumps(job.params, sort_keys=True),
         "dataset": job.dataset, "seed": job.seed, "status": result["status"], "error": result.get("error", ""),
         "duration_s": duration, "protocol": PROTOCOL, "versions": json.dumps(job.versions, sort_keys=True),
-        "git": provenance.git_revision(), "machine": provenance.machine(), "date": provenance.now(),
-        "model": "", "params_full": json.dumps(result.get("params_full", {}), sort_keys=True, default=str),
-        "values": "{}", "units": "{}",
+        "git": provenance.git_revision(), "machine": result.get("machine") or provenance.machine(),
+        "date": provenance.now(), "model": "",
+        "params_full": json.dumps(result.get("params_full", {}), sort_keys=True, default=str),
     }
     metrics = result.get("metrics") or {}
     for name, m in metrics.items():
@@ -251,15 +207,17 @@ def _row(job: Job, result: dict, duration: float, store: ResultsStore) -> dict:
         row[f"{name}_std"] = m["std"]
     row["values"] = json.dumps({n: m["values"] for n, m in metrics.items()})
     row["units"] = json.dumps({n: m["unit"] for n, m in metrics.items()})
-    if result.get("model_tmp"):
-        final = store.store_model(Path(result["model_tmp"]))
-        row["model"] = str(final.relative_to(store.root))
+    if result.get("model_bytes"):
+        row["model"] = str(store.store_model(result["model_bytes"]).relative_to(store.root))
     return row
 
 
-def run_jobs(jobs: list[Job], store: ResultsStore, *, workers: int = 1, timeout: float = DEFAULT_TIMEOUT,
+def run_jobs(jobs: list[Job], store: ResultsStore, *, executor=None, workers: int = 1, timeout: float = DEFAULT_TIMEOUT,
              retry_failed: bool = False, progress: bool = True, on_row=None) -> RunSummary:
+    """Run the jobs not yet in ``store``; one row per job, written as each finishes."""
     from tqdm import tqdm
+
+    from dsbench.executors.local import LocalExecutor
 
     store.ensure()
     summary = RunSummary(total=len(jobs))
@@ -271,57 +229,35 @@ def run_jobs(jobs: list[Job], store: ResultsStore, *, workers: int = 1, timeout:
         else:
             todo.append(job)
     t_start = time.perf_counter()
-    ctx = mp.get_context("spawn")  # fresh interpreters: no forked torch threads or plugin state
-    threads = max(1, (os.cpu_count() or 1) // max(1, workers))
-    bar = tqdm(total=len(todo), disable=not progress or None, unit="job", dynamic_ncols=True)
-    pool: list[_Worker] = []
+    executor = executor or LocalExecutor(workers=workers)
+    summary.executor = executor.name
+    attempts: dict[str, int] = {}
     pending = list(todo)
-
-    def finish(worker: _Worker, result: dict) -> None:
-        job = worker.job
-        worker.job = None
-        row = _row(job, result, time.monotonic() - worker.started, store)
-        store.write_row(row)
-        summary.ok += row["status"] == "ok"
-        summary.failed += row["status"] != "ok"
-        if row["status"] != "ok":
-            bar.write(f"failed: {job.label()}: {row['error']}")
-        if on_row is not None:
-            on_row(row)
-        bar.update(1)
-
+    bar = tqdm(total=len(todo), disable=not progress or None, unit="job", dynamic_ncols=True)
     try:
-        while pending or any(w.job for w in pool):
-            for worker in pool:
-                if worker.job is None and pending:
-                    worker.submit(pending.pop(0))
-            fresh = [_Worker(ctx, str(store.models_dir), threads) for _ in range(min(len(pending), workers - len(pool)))]
-            for worker in fresh:  # started together, warmed in parallel
-                pool.append(worker)
-                worker.wait_ready()
-                worker.submit(pending.pop(0))
-            busy = [w for w in pool if w.job is not None]
-            ready = mp.connection.wait([w.conn for w in busy], timeout=0.2)
-            for worker in busy:
-                if worker.conn in ready:
-                    try:
-                        result = worker.conn.recv()
-                    except (EOFError, OSError):  # died without a word: killed, segfault, out of memory
-                        worker.proc.join(5)
-                        result = {"status": "failed", "error": f"worker exited with code {worker.proc.exitcode} before reporting"}
-                        worker.kill()
-                        pool.remove(worker)
-                    finish(worker, result)
-                elif time.monotonic() - worker.started > timeout:
-                    worker.kill()
-                    pool.remove(worker)
-                    finish(worker, {"status": "failed", "error": f"timeout: no result after {timeout:g} s"})
+        while pending or executor.busy():
+            while pending and executor.busy() < executor.capacity:
+                job = pending.pop(0)
+                attempts[job.key] = attempts.get(job.key, 0) + 1
+                executor.submit(job, timeout)
+            for job, result, duration in executor.wait(0.2):
+                if result["status"] == "lost" and attempts[job.key] < MAX_ATTEMPTS:
+                    bar.write(f"lost: {job.label()}: {result['error']}; running it again")
+                    pending.insert(0, job)
+                    continue
+                if result["status"] == "lost":
+                    result = {**result, "status": "failed"}
+                row = _row(job, result, duration, store)
+                store.write_row(row)
+                summary.ok += row["status"] == "ok"
+                summary.failed += row["status"] != "ok"
+                if row["status"] != "ok":
+                    bar.write(f"failed: {job.label()}: {row['error']}")
+                if on_row is not None:
+                    on_row(row)
+                bar.update(1)
     finally:
-        for worker in pool:
-            if worker.job is None:
-                worker.close()
-            else:
-                worker.kill()
+        executor.close()
         bar.close()
     summary.seconds = time.perf_counter() - t_start
     return summary

@@ -28,6 +28,9 @@ class Decay(Learner):
 
     def fit(self, demos):
         self.dim_ = demos.dim
+        if os.environ.get("THROWAWAY_PID_DIR"):  # lets a test find and kill the worker mid-job
+            with open(os.path.join(os.environ["THROWAWAY_PID_DIR"], str(os.getpid())), "w"):
+                pass
         if os.environ.get("THROWAWAY_SLOW_FIT"):
             time.sleep(float(os.environ["THROWAWAY_SLOW_FIT"]))
         return self
