@@ -21,6 +21,7 @@ BUILTIN_PLUGINS = (
     "dsbench.builtin.learners",
     "dsbench.builtin.datasets",
     "dsbench.builtin.evaluators",
+    "dsbench.ur5e.plugin",
 )
 
 
