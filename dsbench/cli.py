@@ -174,6 +174,20 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_figures(args) -> int:
+    from dsbench.figures import FIGURES
+    from dsbench.figures.render import make_figures
+
+    names = args.only or list(FIGURES)
+    unknown = [n for n in names if n not in FIGURES]
+    if unknown:
+        raise DsbenchError(f"unknown figure {unknown[0]!r} (choose from {', '.join(FIGURES)})")
+    for path in make_figures(names, out=args.out, results=args.results, train=not args.no_train,
+                             workers=args.jobs, progress=not args.quiet):
+        print(path)
+    return 0
+
+
 # -- parser --------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dsbench", description="Benchmark learned, provably stable dynamical-system policies.")
@@ -199,7 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-c", "--config", help="TOML run file naming learners, grids, datasets and seeds")
     p.add_argument("--results", default="results", help="results folder (default: results)")
     p.add_argument("-j", "--jobs", type=int, default=None, help="jobs in parallel (local default 1; ray: cluster CPUs)")
-    p.add_argument("--executor", default="local", choices=["local", "ray"], help="where jobs run (default local)")
+    p.add_argument("--executor", default="local", choices=["local", "ray", "inline"],
+                   help="where jobs run: worker processes (default), Ray tasks, or inline in this process (debugging)")
     p.add_argument("--address", help="Ray cluster address (ray executor; default: start a local Ray)")
     p.add_argument("--cpus-per-job", type=float, default=1.0, help="CPUs each Ray task declares (default 1)")
     p.add_argument("--memory-per-job", type=float, default=None, help="GiB of memory each Ray task declares")
@@ -240,6 +255,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calls", type=int, default=2000, help="single-state predict calls timed (≥ 1000)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("figures", help="the IL2S paper's figures and Table 1 from results and saved models")
+    p.add_argument("--only", nargs="+", metavar="NAME", help="figures to make (default: all)")
+    p.add_argument("--out", default="figures", help="output folder (default: figures)")
+    p.add_argument("--results", default="results/lasa", help="results store to read and extend (default: results/lasa)")
+    p.add_argument("--no-train", action="store_true", help="fail instead of training what is missing")
+    p.add_argument("-j", "--jobs", type=int, default=1, help="jobs in parallel when training what is missing")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(func=cmd_figures)
 
     from dsbench.plugins import get_plugin_manager
 

@@ -14,9 +14,13 @@ def make_executor(name: str, *, workers: int | None = None, address: str | None 
         from dsbench.executors.local import LocalExecutor
 
         return LocalExecutor(workers=workers or 1)
+    if name == "inline":
+        from dsbench.executors.inline import InlineExecutor
+
+        return InlineExecutor()
     if name == "ray":
         from dsbench.executors.ray import RayExecutor
 
         return RayExecutor(address=address, max_in_flight=workers, cpus_per_job=cpus_per_job,
                            memory_per_job_gb=memory_per_job_gb)
-    raise DsbenchError(f"unknown executor {name!r} (use local or ray)")
+    raise DsbenchError(f"unknown executor {name!r} (use local, ray or inline)")

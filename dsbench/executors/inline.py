@@ -1,0 +1,30 @@
+"""Jobs run one by one in this process: no isolation and no timeout, for tests and debugging."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+
+
+class InlineExecutor:
+    name = "inline"
+    capacity = 1
+
+    def __init__(self):
+        self._done: list = []
+
+    def busy(self) -> int:
+        return len(self._done)
+
+    def submit(self, job, timeout: float) -> None:
+        from dsbench.runner import execute
+
+        t0 = time.monotonic()
+        self._done.append((job, execute(asdict(job)), time.monotonic() - t0))
+
+    def wait(self, seconds: float):
+        done, self._done = self._done, []
+        return done
+
+    def close(self) -> None:
+        self._done.clear()

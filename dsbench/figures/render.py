@@ -1,0 +1,60 @@
+"""Write figures (PNG + PDF) and tables (Markdown + CSV) to the output folder, atomically."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pandas as pd
+
+from dsbench.figures.context import FigureContext
+from dsbench.learner import atomic_write
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    atomic_write(path, lambda f: f.write(data))
+
+
+def save_figure(fig, out: Path, name: str) -> list[Path]:
+    paths = []
+    for ext in ("png", "pdf"):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=ext)
+        path = out / f"{name}.{ext}"
+        _write_bytes(path, buf.getvalue())
+        paths.append(path)
+    return paths
+
+
+def save_table(table: pd.DataFrame, out: Path, name: str, title: str) -> list[Path]:
+    from dsbench.leaderboard import fmt
+
+    header = [str(c) for c in table.columns]
+    rows = [[fmt(v) if isinstance(v, float) else str(v) for v in r] for r in table.itertuples(index=False)]
+    md = "\n".join([f"# {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+                    *["| " + " | ".join(r) + " |" for r in rows], ""])
+    md_path, csv_path = out / f"{name}.md", out / f"{name}.csv"
+    _write_bytes(md_path, md.encode())
+    _write_bytes(csv_path, table.to_csv(index=False).encode())
+    return [md_path, csv_path]
+
+
+def make_figures(names, *, out="figures", results="results/lasa", train=True, workers=1, progress=False,
+                 overrides=None, executor=None) -> list[Path]:
+    import matplotlib.pyplot as plt
+
+    from dsbench.figures import FIGURES
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name in names:
+        ctx = FigureContext(results, train=train, overrides=overrides, workers=workers, progress=progress, figure=name,
+                            executor=executor)
+        made = FIGURES[name](ctx)
+        if isinstance(made, pd.DataFrame):
+            written += save_table(made, out, name, (FIGURES[name].__doc__ or name).strip())
+        else:
+            written += save_figure(made, out, name)
+            plt.close(made)
+    return written

@@ -1,0 +1,93 @@
+"""Each figure from a tiny results set: a non-empty image with the expected series; clear failures."""
+
+import numpy as np
+import pytest
+
+from dsbench.errors import DsbenchError
+from dsbench.executors.inline import InlineExecutor
+from dsbench.figures import FIGURES
+from dsbench.figures.context import FigureContext
+from dsbench.figures.lasa import COMPARED
+from dsbench.figures.render import make_figures
+from dsbench.results import ResultsStore
+from dsbench.runner import _row, make_jobs
+
+pytest.importorskip("dsbench_il2s")
+
+TINY = {"il2s": {"epochs": 2, "subsample": 25}}
+
+
+def counts(fig):
+    return [len(getattr(ax, "dsbench_series", [])) for ax in fig.axes if getattr(ax, "dsbench_series", None)]
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    return tmp_path_factory.mktemp("figres")
+
+
+def ctx_for(store, **kw):
+    return FigureContext(store, overrides=TINY, executor=InlineExecutor, **kw)
+
+
+@pytest.mark.parametrize("name,expected", [
+    ("fig4", [1, 3]),
+    ("fig5", [2, 2, 2]),
+    ("fig7", [3, 3, 1, 1]),
+    ("fig9", [4, 4]),
+])
+def test_model_figures(store, tmp_path, name, expected):
+    fig = FIGURES[name](ctx_for(store, figure=name))
+    assert counts(fig) == expected
+    paths = make_figures([name], out=tmp_path, results=store, overrides=TINY, executor=InlineExecutor)
+    assert [p.suffix for p in paths] == [".png", ".pdf"] and all(p.stat().st_size > 5000 for p in paths)
+
+
+def test_fig6_has_the_six_shapes(store):
+    fig = FIGURES["fig6"](ctx_for(store, figure="fig6"))
+    assert counts(fig) == [2] * 6
+    assert [ax.get_title() for ax in fig.axes] == ["Angle", "CShape", "GShape", "PShape", "Sshape", "Worm"]
+
+
+def fake_results(store, learners):
+    """Rows as the runner writes them, with made-up metric values (the tiny results set)."""
+    rng = np.random.default_rng(0)
+    s = ResultsStore(store)
+    for learner in learners:
+        for job in make_jobs([learner], ["lasa/six"], [0]):
+            metrics = {m: {"mean": float(v.mean()), "std": float(v.std()), "values": v.tolist(), "unit": u}
+                       for m, v, u in (("rmse", rng.uniform(1, 9, 7), "mm"), ("dtw", rng.uniform(20, 90, 7), "mm"),
+                                       ("fit_s", rng.uniform(1, 60, 1), "s"), ("infer_us", rng.uniform(5, 30, 1), "us"),
+                                       ("throughput", rng.uniform(1e5, 1e6, 1), "states/s"))}
+            s.write_row(_row(job, {"status": "ok", "metrics": metrics}, 1.0, s))
+
+
+def test_fig8_and_table1_from_results(tmp_path):
+    from dsbench import registry
+
+    installed = [l for l in COMPARED if l in registry.learners()]
+    fake_results(tmp_path / "res", [*installed, "linear"])
+    ctx = FigureContext(tmp_path / "res", train=False, figure="fig8")
+    fig = FIGURES["fig8"](ctx)
+    assert counts(fig) == [len(installed), len(installed)]
+    table = FIGURES["table1"](FigureContext(tmp_path / "res", train=False))
+    assert list(table["learner"]) == [*installed, "linear"]
+    assert (table["fit_s_mean"] > 0).all() and table["machine"].str.contains("cores").all()
+    paths = make_figures(["table1"], out=tmp_path / "out", results=tmp_path / "res", train=False)
+    assert "| learner |" in paths[0].read_text()
+
+
+def test_missing_inputs_fail_clearly(tmp_path, monkeypatch):
+    with pytest.raises(DsbenchError, match="missing from"):
+        FIGURES["fig4"](FigureContext(tmp_path / "empty", train=False, figure="fig4"))
+    from dsbench import plugins
+
+    monkeypatch.setenv("DSBENCH_BLOCK_PLUGINS", "il2s")
+    plugins.reset()
+    with pytest.raises(DsbenchError, match="needs learner 'il2s', which is not installed"):
+        FIGURES["fig6"](FigureContext(tmp_path / "empty", figure="fig6"))
+
+
+def test_cli_unknown_figure(cli):
+    res = cli("figures", "--only", "fig99")
+    assert res.returncode == 2 and "unknown figure 'fig99'" in res.stderr
