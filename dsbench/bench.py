@@ -11,7 +11,16 @@ from dsbench.evaluation import batch_throughput, single_state_us
 from dsbench.runner import check_params, load_dataset
 
 
-def bench(learners: list[str], dataset: str, params: dict[str, dict] | None = None, *, calls: int = 2000) -> dict:
+def sim_speed(seconds: float = 2.0) -> dict:
+    """Steps per second of the headless PyBullet UR5e at 500 Hz (500 is real time)."""
+    from dsbench.ur5e.sim import sim_steps_per_second
+
+    steps = sim_steps_per_second(seconds)
+    return {"steps_per_s": steps, "real_time_factor": steps / 500.0, "rate_hz": 500}
+
+
+def bench(learners: list[str], dataset: str, params: dict[str, dict] | None = None, *, calls: int = 2000,
+          sim: bool = False) -> dict:
     params = params or {}
     calls = max(1000, int(calls))
     demos = load_dataset(dataset)
@@ -29,5 +38,8 @@ def bench(learners: list[str], dataset: str, params: dict[str, dict] | None = No
         rows.append({"learner": name, "params": kw, "fit_s": fit_s,
                      "infer_us": single_state_us(learner, x, calls), "infer_calls": calls,
                      "throughput": batch_throughput(learner, starts)})
-    return {"dataset": dataset, "machine": provenance.machine(), "git": provenance.git_revision(),
-            "date": provenance.now(), "learners": rows}
+    report = {"dataset": dataset, "machine": provenance.machine(), "git": provenance.git_revision(),
+              "date": provenance.now(), "learners": rows}
+    if sim:
+        report["sim"] = sim_speed()
+    return report

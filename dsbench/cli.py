@@ -16,7 +16,7 @@ from dsbench.errors import DsbenchError
 def cmd_plugins(args) -> int:
     from dsbench.plugins import plugin_infos
 
-    registry.registries()
+    registry.registries()  # fills in what each plugin registers (commands were counted by the parser)
     infos = plugin_infos()
     if args.json:
         print(json.dumps([vars(i) for i in infos.values()], indent=2))
@@ -162,15 +162,16 @@ def cmd_bench(args) -> int:
 
     learners = _learner_names(args.learner)
     params = parse_fixed(args.param, learners)
-    report = bench(learners, args.dataset, params, calls=args.calls)
+    report = bench(learners, args.dataset, params, calls=args.calls, sim=args.sim)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
         for r in report["learners"]:
             print(f"{r['learner']:12s} fit {r['fit_s']:.2f} s   single-state predict median {r['infer_us']:.1f} us   "
                   f"batch {r['throughput']:.3g} states/s")
-        for line in report.get("extra", []):
-            print(line)
+        if "sim" in report:
+            sim = report["sim"]
+            print(f"sim          {sim['steps_per_s']:.0f} steps/s at 500 Hz = {sim['real_time_factor']:.1f}x real time (headless PyBullet UR5e)")
     return 0
 
 
@@ -253,6 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-d", "--dataset", default="lasa/GShape")
     p.add_argument("-p", "--param", action="append")
     p.add_argument("--calls", type=int, default=2000, help="single-state predict calls timed (≥ 1000)")
+    p.add_argument("--sim", action="store_true", help="also time the headless PyBullet UR5e (steps per second)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 
@@ -265,9 +267,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=cmd_figures)
 
-    from dsbench.plugins import get_plugin_manager
+    from dsbench.plugins import get_plugin_manager, plugin_infos
 
-    get_plugin_manager().hook.register_commands(cli=sub)
+    pm = get_plugin_manager()
+    infos = plugin_infos()
+    for impl in pm.hook.register_commands.get_hookimpls():  # per plugin, so `dsbench plugins` can list them
+        before = set(sub.choices)
+        impl.function(cli=sub)
+        if impl.plugin_name in infos:
+            infos[impl.plugin_name].registers.setdefault("commands", []).extend(sorted(set(sub.choices) - before))
     return parser
 
 

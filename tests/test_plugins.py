@@ -136,4 +136,5 @@ def register_commands(cli):
     assert res.returncode == 0 and res.stdout.strip() == "hello arm"
     res = cli("plugins", env=env)
     assert "extras 0.3.1" in res.stdout and "runners: echo-robot" in res.stdout and "evaluators: n_demos" in res.stdout
+    assert "commands: hello" in res.stdout
     assert "echo-robot" in cli("runners", env=env).stdout
