@@ -1,0 +1,200 @@
+"""IL2S: imitation learning with inherent Lyapunov stability (Manek & Kolter's projection, made exact).
+
+A nominal FCNN f̂ and a Lyapunov function V built on an input-convex network g are trained
+jointly, end to end through the closed-form projection
+
+    f(x) = f̂(x) − ∇V(x) · ReLU(∇V(x)ᵀ f̂(x) + α V(x)) / ‖∇V(x)‖²,
+    V(x) = σ(g(x) − g(0)) + ε ‖x‖²,
+
+so that V̇ = ∇Vᵀf ≤ −αV everywhere and every fitted model converges exponentially to the goal.
+Unlike the public reference code, g(0) is evaluated with the current weights on every call
+(a stale g(0) makes V(0) ≠ 0) and f̂(x) = h(x) − h(0), so the goal is an exact equilibrium.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dsbench.learner import Learner
+
+from dsbench_il2s.inference import QueryPath
+
+
+class IL2S(Learner):
+    """Stable DS policy: FCNN dynamics projected onto the decrease condition of an ICNN Lyapunov function.
+
+    Hyperparameters (all keyword-only):
+
+    alpha         decay rate α of the certificate V̇ ≤ −αV, in 1 / (the data's time unit)
+    eps           weight ε of the quadratic term of V, in normalised coordinates (states / scale)
+    d             width of the smooth ReLU's quadratic segment (normalised units of g)
+    damping       κ of the linear term −κx in f̂, in 1 / (time unit): a far field that points home
+    fcnn_widths   hidden widths of the nominal FCNN (tanh)
+    icnn_widths   hidden widths of the ICNN g
+    activation    "smooth_relu" (C¹, the method) or "relu" (the paper's ablation: V not C¹)
+    epochs        passes over the (subsampled) demo points
+    lr            Adam learning rate at the start; decays by cosine to lr / 100
+    batch_size    demo points per Adam step
+    subsample     keep every k-th demo sample for training (LASA is sampled far denser than it varies)
+    seed          seeds initialisation and mini-batch order: training is deterministic
+    """
+
+    name = "il2s"
+    certified = True
+
+    def __init__(
+        self,
+        *,
+        alpha: float = 0.5,
+        eps: float = 0.01,
+        d: float = 0.1,
+        damping: float = 0.2,
+        fcnn_widths: tuple[int, ...] = (64, 64),
+        icnn_widths: tuple[int, ...] = (32, 32),
+        activation: str = "smooth_relu",
+        epochs: int = 600,
+        lr: float = 3e-3,
+        batch_size: int = 256,
+        subsample: int = 4,
+        seed: int = 0,
+    ):
+        self.alpha = alpha
+        self.eps = eps
+        self.d = d
+        self.damping = damping
+        self.fcnn_widths = fcnn_widths
+        self.icnn_widths = icnn_widths
+        self.activation = activation
+        self.epochs = epochs
+        self.lr = lr
+        self.batch_size = batch_size
+        self.subsample = subsample
+        self.seed = seed
+
+    # -- training ---------------------------------------------------------------------------
+    def fit(self, demos) -> "IL2S":
+        import torch
+        from tqdm.auto import tqdm
+
+        from dsbench_il2s.networks import StableDynamics
+
+        x, xd = _training_points(demos, int(self.subsample))
+        # one scale for all axes: a uniform scaling keeps the geometry of V and of the projection
+        scale = max(float(np.abs(x).max()), 1e-12)
+        threads = torch.get_num_threads()
+        # these networks are tiny: one thread is as fast, and the result cannot depend on the core count
+        torch.set_num_threads(1)
+        try:
+            gen = torch.Generator().manual_seed(int(self.seed))
+            torch.manual_seed(int(self.seed))
+            model = StableDynamics(
+                x.shape[1], _ints(self.fcnn_widths), _ints(self.icnn_widths),
+                alpha=float(self.alpha), eps=float(self.eps), d=float(self.d), kind=self.activation,
+                damping=float(self.damping),
+            ).double()
+            X = torch.from_numpy(x / scale)
+            Y = torch.from_numpy(xd / scale)
+            # a loss of order one whatever the data's speed, so one learning rate fits all sets
+            weight = 1.0 / float((Y * Y).sum(1).mean().clamp_min(1e-24))
+            n = len(X)
+            batch = min(int(self.batch_size), n)
+            per_epoch = -(-n // batch)
+            steps = max(1, int(self.epochs) * per_epoch)
+            opt = torch.optim.Adam(model.parameters(), lr=float(self.lr))
+            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps, eta_min=float(self.lr) / 100)
+            history = np.empty(int(self.epochs))
+            bar = tqdm(range(int(self.epochs)), desc="il2s fit", leave=False, disable=None)
+            for epoch in bar:
+                order = torch.randperm(n, generator=gen)
+                total = 0.0
+                for k in range(per_epoch):
+                    idx = order[k * batch : (k + 1) * batch]
+                    err = model(X[idx]) - Y[idx]
+                    loss = weight * (err * err).sum(1).mean()
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    opt.step()
+                    sched.step()
+                    model.icnn.project()
+                    total += loss.detach().item() * len(idx)
+                history[epoch] = total / n
+                bar.set_postfix(loss=f"{history[epoch]:.4g}", refresh=False)
+            bar.close()
+        finally:
+            torch.set_num_threads(threads)
+        self.loss_history_ = history
+        self._set_state(_export(model, scale))
+        self.dim_ = x.shape[1]
+        return self
+
+    # -- queries ----------------------------------------------------------------------------
+    def predict(self, x):
+        x = self._check_input(x)
+        return self._path.predict(x)
+
+    def lyapunov(self, x):
+        """V(x), dimensionless; V(0) = 0, V > 0 elsewhere, V̇ ≤ −αV along predict."""
+        x = self._check_input(x)
+        return self._path.lyapunov(x)
+
+    def lyapunov_gradient(self, x):
+        """∇V(x) in 1 / (the data's length unit)."""
+        x = self._check_input(x)
+        return self._path.parts(x)["grad_V"]
+
+    def nominal(self, x):
+        """The nominal dynamics f̂(x) before the projection, in the data's units."""
+        x = self._check_input(x)
+        return self._path.parts(x)["nominal"]
+
+    def correction(self, x):
+        """(term, norm): what the projection subtracts from f̂ at x, and its length; 0 where V already decreases fast enough."""
+        x = self._check_input(x)
+        parts = self._path.parts(x)
+        term = parts["coef"][:, None] * parts["grad_V"]
+        return term, np.linalg.norm(term, axis=1)
+
+    # -- model files ------------------------------------------------------------------------
+    def state_dict(self):
+        return {**self._state, "loss_history": self.loss_history_}
+
+    def load_state_dict(self, state):
+        state = {k: np.asarray(v) for k, v in state.items()}
+        self.loss_history_ = state.pop("loss_history")
+        self._set_state(state)
+
+    def _set_state(self, state: dict[str, np.ndarray]) -> None:
+        self._state = state
+        self._path = QueryPath(state, alpha=self.alpha, eps=self.eps, d=self.d, kind=self.activation,
+                               damping=self.damping)
+
+
+def _ints(widths) -> tuple[int, ...]:
+    return tuple(int(w) for w in widths)
+
+
+def _training_points(demos, subsample: int) -> tuple[np.ndarray, np.ndarray]:
+    if subsample < 1:
+        raise ValueError(f"subsample must be a positive integer, got {subsample}")
+    xs, vs = [], []
+    for demo in demos:
+        keep = np.arange(0, len(demo), subsample)
+        if keep[-1] != len(demo) - 1:
+            keep = np.append(keep, len(demo) - 1)  # the approach to the goal matters most
+        xs.append(demo.x[keep])
+        vs.append(demo.xd[keep])
+    return np.concatenate(xs), np.concatenate(vs)
+
+
+def _export(model, scale: float) -> dict[str, np.ndarray]:
+    """The learned weights as plain float64 arrays (normalised coordinates) plus the scale."""
+    state = {"scale": np.array(scale), "fc_layers": np.array(len(model.nominal.layers))}
+    for i, layer in enumerate(model.nominal.layers):
+        state[f"fc{i}_w"] = layer.weight.detach().numpy().copy()
+        state[f"fc{i}_b"] = layer.bias.detach().numpy().copy()
+    state["icnn_widths"] = np.array(model.icnn.widths)
+    state["icnn_W"] = model.icnn.W.detach().numpy().copy()
+    state["icnn_b"] = model.icnn.b.detach().numpy().copy()
+    for i, u in enumerate(model.icnn.U):
+        state[f"icnn_U{i}"] = u.detach().numpy().copy()
+    return state

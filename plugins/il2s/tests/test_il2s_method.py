@@ -1,0 +1,178 @@
+"""The IL2S method: convex g, positive definite V, C¹ smooth ReLU, exact equilibrium, V̇ ≤ −αV."""
+
+import numpy as np
+import pytest
+import torch
+
+from dsbench.lasa import load_shape
+from dsbench.stability import sample_box
+from dsbench_il2s.learner import IL2S
+from dsbench_il2s.networks import ICNN, activation
+
+FAST = dict(epochs=60, subsample=10, batch_size=256)
+
+
+@pytest.fixture(scope="module")
+def gshape():
+    return load_shape("GShape")
+
+
+@pytest.fixture(scope="module")
+def trained(gshape):
+    return IL2S(**FAST).fit(gshape)
+
+
+def test_smooth_relu_is_c1_at_0_and_d():
+    d = 0.3
+    z = torch.tensor([-1e-9, 0.0, 1e-9, d - 1e-9, d, d + 1e-9, -1.0, 0.5 * d, 2.0], dtype=torch.float64)
+    s, ds = activation(z, "smooth_relu", d)
+    # the three pieces meet with equal values and slopes
+    torch.testing.assert_close(s[:3], torch.zeros(3, dtype=torch.float64), atol=1e-15, rtol=0)
+    torch.testing.assert_close(ds[:3], torch.zeros(3, dtype=torch.float64), atol=1e-8, rtol=0)
+    torch.testing.assert_close(s[3:6], torch.full((3,), d / 2, dtype=torch.float64), atol=1e-8, rtol=0)
+    torch.testing.assert_close(ds[3:6], torch.ones(3, dtype=torch.float64), atol=1e-8, rtol=0)
+    np.testing.assert_allclose(s[6:].numpy(), [0.0, (0.5 * d) ** 2 / (2 * d), 2.0 - d / 2], rtol=1e-15)
+    # the derivative it reports is the derivative of the value it returns
+    grid = torch.linspace(-0.5, 1.0, 3001, dtype=torch.float64, requires_grad=True)
+    value, slope = activation(grid, "smooth_relu", d)
+    (auto,) = torch.autograd.grad(value.sum(), grid)
+    torch.testing.assert_close(auto, slope, atol=1e-12, rtol=0)
+    assert torch.all(slope[1:] >= slope[:-1]), "σ' must be non-decreasing (σ convex)"
+    # ReLU, the ablation, is not C¹: its slope jumps at 0
+    _, relu_slope = activation(torch.tensor([-1e-9, 1e-9], dtype=torch.float64), "relu", d)
+    assert relu_slope[1] - relu_slope[0] == 1.0
+
+
+def test_icnn_is_convex_by_jensen_and_projection_matters():
+    torch.manual_seed(0)
+    net = ICNN(2, (16, 16, 16)).double()
+    with torch.no_grad():
+        for u in net.U:
+            u.normal_()  # negative entries would break convexity ...
+    rng = np.random.default_rng(0)
+    a = torch.from_numpy(rng.uniform(-2, 2, (4000, 2)))
+    b = torch.from_numpy(rng.uniform(-2, 2, (4000, 2)))
+    lam = torch.from_numpy(rng.uniform(0, 1, (4000, 1)))
+
+    def jensen_gap():
+        g = lambda x: net(x, "smooth_relu", 0.1)[0]
+        with torch.no_grad():
+            return (lam[:, 0] * g(a) + (1 - lam[:, 0]) * g(b) - g(lam * a + (1 - lam) * b)).min().item()
+
+    assert jensen_gap() < -1e-6, "an ICNN with negative U should be able to violate Jensen's inequality"
+    net.project()  # ... which the projection after each optimiser step removes
+    assert jensen_gap() >= -1e-12
+
+
+def test_hand_written_icnn_gradient_matches_autograd():
+    torch.manual_seed(1)
+    net = ICNN(3, (8, 5)).double()
+    x = torch.randn(50, 3, dtype=torch.float64, requires_grad=True)
+    for kind in ("smooth_relu", "relu"):
+        g, grad = net(x, kind, 0.2)
+        (auto,) = torch.autograd.grad(g.sum(), x)
+        torch.testing.assert_close(grad, auto, atol=1e-12, rtol=1e-10)
+
+
+def test_trained_lyapunov_is_convex(trained, gshape):
+    rng = np.random.default_rng(2)
+    a, b = sample_box(gshape, 5000, seed=3), sample_box(gshape, 5000, seed=4)
+    lam = rng.uniform(0, 1, (5000, 1))
+    gap = lam[:, 0] * trained.lyapunov(a) + (1 - lam[:, 0]) * trained.lyapunov(b) - trained.lyapunov(lam * a + (1 - lam) * b)
+    assert gap.min() >= -1e-9
+
+
+def test_v_is_zero_at_the_goal_and_positive_elsewhere(trained, gshape):
+    assert trained.lyapunov(np.zeros((1, 2)))[0] == 0.0
+    far = sample_box(gshape, 10_000, seed=5)
+    near = np.random.default_rng(6).standard_normal((1000, 2)) * 1e-6
+    for x in (far, near):
+        x = x[np.linalg.norm(x, axis=1) > 0]
+        assert np.all(trained.lyapunov(x) > 0)
+
+
+def test_goal_is_an_exact_equilibrium(trained):
+    zero = np.zeros((1, 2))
+    assert np.array_equal(trained.predict(zero), zero)
+    assert np.array_equal(trained.predict(np.zeros((5, 2))), np.zeros((5, 2)))
+    batch = np.zeros((7, 2))
+    batch[3] = [1.0, -2.0]
+    f = trained.predict(batch)
+    assert np.array_equal(np.delete(f, 3, axis=0), np.zeros((6, 2))) and np.linalg.norm(f[3]) > 0
+    np.testing.assert_allclose(trained.nominal(np.zeros((5, 2))), 0.0, atol=1e-12)
+    assert np.all(np.isfinite(trained.lyapunov_gradient(zero)))
+
+
+def test_lyapunov_gradient_matches_finite_differences(trained, gshape):
+    x = sample_box(gshape, 500, seed=7)
+    h = 1e-5
+    fd = np.stack([(trained.lyapunov(x + h * e) - trained.lyapunov(x - h * e)) / (2 * h) for e in np.eye(2)], axis=1)
+    np.testing.assert_allclose(trained.lyapunov_gradient(x), fd, rtol=1e-5, atol=1e-9)
+
+
+def test_decrease_condition_holds_over_three_times_the_demo_box(trained, gshape):
+    x = sample_box(gshape, 10_000, scale=3.0, seed=8)
+    v = trained.lyapunov(x)
+    vdot = np.einsum("ij,ij->i", trained.lyapunov_gradient(x), trained.predict(x))
+    tol = 1e-9 * (1 + v)
+    assert np.all(vdot <= -trained.alpha * v + tol), f"worst excess {np.max(vdot + trained.alpha * v):.3g}"
+    # the projection, not luck: the nominal dynamics alone break the condition somewhere
+    term, norm = trained.correction(x)
+    assert np.any(norm > 0) and np.any(norm == 0)
+    np.testing.assert_allclose(trained.nominal(x) - term, trained.predict(x), rtol=1e-10, atol=1e-10)
+
+
+def test_numpy_query_path_matches_an_autograd_reimplementation(trained, gshape):
+    s = {k: torch.from_numpy(np.asarray(v, dtype=float)) for k, v in trained.state_dict().items()}
+    scale, a = float(s["scale"]), trained
+    x = torch.from_numpy(sample_box(gshape, 300, seed=9) / scale).requires_grad_(True)
+
+    def h(x):
+        n = int(s["fc_layers"])
+        for i in range(n):
+            x = x @ s[f"fc{i}_w"].T + s[f"fc{i}_b"]
+            x = torch.tanh(x) if i < n - 1 else x
+        return x
+
+    def g(x):
+        sp = lambda z: activation(z, "smooth_relu", a.d)[0]
+        widths = [int(w) for w in s["icnn_widths"]]
+        Ws, bs = torch.split(s["icnn_W"], [*widths, 1]), torch.split(s["icnn_b"], [*widths, 1])
+        z = sp(x @ Ws[0].T + bs[0])
+        for i in range(1, len(widths)):
+            z = sp(z @ s[f"icnn_U{i - 1}"].T + x @ Ws[i].T + bs[i])
+        return (z @ s[f"icnn_U{len(widths) - 1}"].T + x @ Ws[-1].T + bs[-1])[:, 0]
+
+    zero = torch.zeros(1, 2, dtype=torch.float64)
+    V = activation(g(x) - g(zero), "smooth_relu", a.d)[0] + a.eps * (x * x).sum(1)
+    (grad_v,) = torch.autograd.grad(V.sum(), x)
+    fhat = h(x) - h(zero) - a.damping * x
+    coef = torch.relu((grad_v * fhat).sum(1) + a.alpha * V) / (grad_v * grad_v).sum(1)
+    f = (fhat - coef[:, None] * grad_v).detach().numpy() * scale
+    xs = x.detach().numpy() * scale
+    np.testing.assert_allclose(trained.predict(xs), f, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(trained.lyapunov(xs), V.detach().numpy(), rtol=1e-9, atol=1e-12)
+
+
+def test_training_reduces_the_loss_and_keeps_its_history(trained):
+    hist = trained.loss_history_
+    assert hist.shape == (FAST["epochs"],) and np.all(np.isfinite(hist))
+    assert hist[-5:].mean() < 0.5 * hist[:5].mean()
+
+
+def test_relu_ablation_runs_the_same_path_and_is_not_c1(gshape):
+    grads = {}
+    line = np.linspace([-3.0, -2.0], [3.0, 2.5], 20_001)  # a segment through the goal region
+    for kind in ("smooth_relu", "relu"):
+        model = IL2S(activation=kind, **FAST).fit(gshape)
+        assert np.array_equal(model.predict(np.zeros((1, 2))), np.zeros((1, 2)))
+        gv = model.lyapunov_gradient(line)
+        # largest change of ∇V between neighbours 3e-4 mm apart, relative to its typical size
+        grads[kind] = np.linalg.norm(np.diff(gv, axis=0), axis=1).max() / np.linalg.norm(gv, axis=1).mean()
+    assert grads["smooth_relu"] < 0.01
+    assert grads["relu"] > 10 * grads["smooth_relu"]
+
+
+def test_unknown_activation_is_refused(gshape):
+    with pytest.raises(ValueError, match="activation"):
+        IL2S(activation="tanh", epochs=1).fit(gshape)
