@@ -184,7 +184,8 @@ def cmd_figures(args) -> int:
     if unknown:
         raise DsbenchError(f"unknown figure {unknown[0]!r} (choose from {', '.join(FIGURES)})")
     for path in make_figures(names, out=args.out, results=args.results, train=not args.no_train,
-                             workers=args.jobs, progress=not args.quiet):
+                             workers=args.jobs, progress=not args.quiet, ur5e_results=args.ur5e_results,
+                             robot_learner=args.robot_learner):
         print(path)
     return 0
 
@@ -262,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--only", nargs="+", metavar="NAME", help="figures to make (default: all)")
     p.add_argument("--out", default="figures", help="output folder (default: figures)")
     p.add_argument("--results", default="results/lasa", help="results store to read and extend (default: results/lasa)")
+    p.add_argument("--ur5e-results", default="results/ur5e", help="results store of the UR5e figures (default: results/ur5e)")
+    p.add_argument("--robot-learner", default="il2s", help="learner of the UR5e figures (default: il2s)")
     p.add_argument("--no-train", action="store_true", help="fail instead of training what is missing")
     p.add_argument("-j", "--jobs", type=int, default=1, help="jobs in parallel when training what is missing")
     p.add_argument("-q", "--quiet", action="store_true")

@@ -91,3 +91,36 @@ def test_missing_inputs_fail_clearly(tmp_path, monkeypatch):
 def test_cli_unknown_figure(cli):
     res = cli("figures", "--only", "fig99")
     assert res.returncode == 2 and "unknown figure 'fig99'" in res.stderr
+
+
+@pytest.fixture(scope="module")
+def ur5e_store(tmp_path_factory):
+    """A tiny UR5e results set: linear models of both tasks, as rows the runner would write."""
+    from dsbench.baseline import LinearDS
+    from dsbench.runner import load_dataset
+
+    root = tmp_path_factory.mktemp("ur5e_res")
+    store = ResultsStore(root)
+    for dataset in ("ur5e/grasp", "ur5e/docking"):
+        (job,) = make_jobs(["linear"], [dataset], [0])
+        path = LinearDS().fit(load_dataset(dataset)).save(root / "tmp.npz")
+        store.write_row(_row(job, {"status": "ok", "metrics": {}, "model_bytes": path.read_bytes()}, 0.1, store))
+    return root
+
+
+@pytest.mark.parametrize("name,expected", [("fig11", [2, 1]), ("fig13", [1, 1]), ("fig14", [6, 2]), ("fig15", [2, 2])])
+def test_ur5e_figures(ur5e_store, tmp_path, name, expected):
+    ctx = FigureContext(ur5e_store, ur5e_results=ur5e_store, robot_learner="linear", train=False, figure=name,
+                        ur5e_starts=(0,), time_limit=2.0, noise_levels=(0.0, 0.002))
+    fig = FIGURES[name](ctx)
+    assert counts(fig) == expected
+    from dsbench.figures.render import save_figure
+
+    paths = save_figure(fig, tmp_path, name)
+    assert all(p.stat().st_size > 5000 for p in paths)
+
+
+def test_ur5e_figures_need_their_models(tmp_path):
+    ctx = FigureContext(tmp_path / "none", ur5e_results=tmp_path / "none", robot_learner="linear", train=False, figure="fig14")
+    with pytest.raises(DsbenchError, match="fig14 needs 1 results missing"):
+        FIGURES["fig14"](ctx)

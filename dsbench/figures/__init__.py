@@ -6,5 +6,6 @@ through the ordinary runner and its cache only the jobs that are missing.
 """
 
 from dsbench.figures.lasa import FIGURES as _LASA
+from dsbench.figures.ur5e import FIGURES as _UR5E
 
-FIGURES = dict(_LASA)
+FIGURES = {**_LASA, **_UR5E}

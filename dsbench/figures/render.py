@@ -40,7 +40,8 @@ def save_table(table: pd.DataFrame, out: Path, name: str, title: str) -> list[Pa
 
 
 def make_figures(names, *, out="figures", results="results/lasa", train=True, workers=1, progress=False,
-                 overrides=None, executor=None) -> list[Path]:
+                 overrides=None, executor=None, **context) -> list[Path]:
+    """Make the named figures; ``context`` goes to :class:`FigureContext` (UR5e store, learner, starts...)."""
     import matplotlib.pyplot as plt
 
     from dsbench.figures import FIGURES
@@ -50,7 +51,7 @@ def make_figures(names, *, out="figures", results="results/lasa", train=True, wo
     written = []
     for name in names:
         ctx = FigureContext(results, train=train, overrides=overrides, workers=workers, progress=progress, figure=name,
-                            executor=executor)
+                            executor=executor, **context)
         made = FIGURES[name](ctx)
         if isinstance(made, pd.DataFrame):
             written += save_table(made, out, name, (FIGURES[name].__doc__ or name).strip())
