@@ -185,7 +185,7 @@ def cmd_figures(args) -> int:
         raise DsbenchError(f"unknown figure {unknown[0]!r} (choose from {', '.join(FIGURES)})")
     for path in make_figures(names, out=args.out, results=args.results, train=not args.no_train,
                              workers=args.jobs, progress=not args.quiet, ur5e_results=args.ur5e_results,
-                             robot_learner=args.robot_learner):
+                             robot_learner=args.robot_learner, dpi=args.dpi):
         print(path)
     return 0
 
@@ -265,6 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results", default="results/lasa", help="results store to read and extend (default: results/lasa)")
     p.add_argument("--ur5e-results", default="results/ur5e", help="results store of the UR5e figures (default: results/ur5e)")
     p.add_argument("--robot-learner", default="il2s", help="learner of the UR5e figures (default: il2s)")
+    p.add_argument("--dpi", type=float, help="PNG resolution (default 150; the README gallery uses 60)")
     p.add_argument("--no-train", action="store_true", help="fail instead of training what is missing")
     p.add_argument("-j", "--jobs", type=int, default=1, help="jobs in parallel when training what is missing")
     p.add_argument("-q", "--quiet", action="store_true")

@@ -15,11 +15,11 @@ def _write_bytes(path: Path, data: bytes) -> None:
     atomic_write(path, lambda f: f.write(data))
 
 
-def save_figure(fig, out: Path, name: str) -> list[Path]:
+def save_figure(fig, out: Path, name: str, dpi: float | None = None) -> list[Path]:
     paths = []
     for ext in ("png", "pdf"):
         buf = io.BytesIO()
-        fig.savefig(buf, format=ext)
+        fig.savefig(buf, format=ext, **({"dpi": dpi} if dpi and ext == "png" else {}))
         path = out / f"{name}.{ext}"
         _write_bytes(path, buf.getvalue())
         paths.append(path)
@@ -40,7 +40,7 @@ def save_table(table: pd.DataFrame, out: Path, name: str, title: str) -> list[Pa
 
 
 def make_figures(names, *, out="figures", results="results/lasa", train=True, workers=1, progress=False,
-                 overrides=None, executor=None, **context) -> list[Path]:
+                 overrides=None, executor=None, dpi: float | None = None, **context) -> list[Path]:
     """Make the named figures; ``context`` goes to :class:`FigureContext` (UR5e store, learner, starts...)."""
     import matplotlib.pyplot as plt
 
@@ -56,6 +56,6 @@ def make_figures(names, *, out="figures", results="results/lasa", train=True, wo
         if isinstance(made, pd.DataFrame):
             written += save_table(made, out, name, (FIGURES[name].__doc__ or name).strip())
         else:
-            written += save_figure(made, out, name)
+            written += save_figure(made, out, name, dpi)
             plt.close(made)
     return written
