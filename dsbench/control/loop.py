@@ -232,8 +232,12 @@ class ControlLoop:
         finally:
             trace.data = rows[:k]
             trace.target_jumps = estimator.jumps
-            if robot.safety_status() is SafetyStatus.NORMAL:
+            # Every exit path commands a stop first, whatever the arm's state: asking a dead backend
+            # for its safety status first could raise and skip the stop.
+            try:
                 robot.stop()
+            except Exception as exc:  # a faulted or stopped arm may refuse; the run's own error wins
+                trace.outcome = f"{trace.outcome}; stop refused: {type(exc).__name__}: {exc}".lstrip("; ")
         return trace
 
     def _event(self, trace: Trace, name: str, cycle: Cycle) -> None:
