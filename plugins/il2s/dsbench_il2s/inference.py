@@ -14,13 +14,22 @@ rearranged once, when a model is fitted or loaded, and a query is a short run of
 * The ICNN runs on pre-activations divided by the smoothing width d: σ(d u) = d σ₁(u) with σ₁
   the smooth ReLU of width 1 (and ReLU likewise), so an activation is s = clip(u, 0, 1),
   σ₁ = s (u − s/2), σ₁' = s: four ufuncs, no division.
-* For one state the last few scalar steps run on Python floats, cheaper than numpy calls on
-  arrays of two elements.
+* One state (the control loop) has its own path, which counts numpy calls: the FCNN and the
+  ICNN run side by side as one block-diagonal product per layer (when they have the same depth),
+  each layer's activations written into one buffer, the biases of the FCNN's later layers
+  carried by the first product, the smooth ReLU in three ufuncs (the first product also yields
+  2u, and σ₁(u) = s (2u − s) / 2 with the 1/2 folded into the next weights), and the scalar
+  tail on Python floats, cheaper than numpy calls on arrays of two elements.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+#: width of the ramp of the far-field pull, as a fraction of the radius where it starts
+RAMP_WIDTH = 0.25
 
 # the ufunc behind np.clip: np.clip's Python wrapper costs several times the operation itself
 _clip = np.clip if not hasattr(np, "_core") else getattr(np._core.umath, "clip", np.clip)
@@ -46,6 +55,9 @@ class QueryPath:
         self.dim = dim
         self.alpha = float(alpha)
         self.damping = float(damping)
+        # where the far-field pull starts, physical units (0: everywhere), and its ramp's width
+        self.start = float(state["damping_start"]) * scale if "damping_start" in state else 0.0
+        self.ramp_width = RAMP_WIDTH * self.start
         self.eps = float(eps) / scale ** 2
 
         w0, b0 = fc[0]
@@ -64,6 +76,49 @@ class QueryPath:
         self.w_out_list = self.w_out.tolist()
         self.template = np.zeros((2, dim + 1))
         self.template[:, dim] = 1.0
+        self.g_pass = (W[-1] / width).tolist()  # g's own passthrough, in units of d
+        self.fused = self._fuse(fc, W, b, U, widths, scale, width) if len(fc) - 1 == len(widths) else None
+
+    def _fuse(self, fc, W, b, U, widths, scale, width):
+        """The one-state path's matrices: per layer, FCNN and ICNN side by side in one product.
+
+        Layer k's pre-activations are [FCNN (F_k) | ICNN u (I_k) | 2u (I_k, smooth ReLU only)]; the
+        first product gives every layer's x-dependent part (and the FCNN's biases, through the
+        column of ones), the later layers add [tanh | z] @ blockdiag(w_k, U) to it. For the
+        smooth ReLU the buffer holds z' = 2σ₁(u), so the weights that read it are halved.
+        """
+        dim = W.shape[1]
+        dup, half = (2, 0.5) if self.smooth else (1, 1.0)
+        fw = [w.shape[0] for w, _ in fc[:-1]]
+        pass_W, pass_b = W[:-1] / width, b[:-1] / width
+        blocks, mixes, stages = [], [], []
+        start = lo = 0
+        for k, (f, i) in enumerate(zip(fw, widths)):
+            w_x = fc[0][0] / scale if k == 0 else np.zeros((f, dim))
+            copies = range(1, dup + 1)
+            rows = np.vstack([w_x, *[m * pass_W[lo : lo + i] for m in copies]])
+            bias = np.concatenate([fc[k][1], *[m * pass_b[lo : lo + i] for m in copies]])
+            blocks.append(np.hstack([rows, bias[:, None]]))
+            if k:
+                mix = np.zeros((fw[k - 1] + widths[k - 1], f + dup * i))
+                mix[: fw[k - 1], :f] = fc[k][0].T
+                mix[fw[k - 1] :, f:] = half * np.hstack([m * U[k - 1].T for m in copies])
+                mixes.append(np.ascontiguousarray(mix))
+            # where this layer sits in the first product, and its FCNN, u and 2u (u for ReLU) parts
+            stages.append((slice(start, start + f + dup * i), f, slice(0, f), slice(f, f + i),
+                           slice(f + (dup - 1) * i, f + dup * i), f + i))
+            start += f + dup * i
+            lo += i
+        # feature-major (one column per state): every layer's slices are contiguous rows
+        first = np.ascontiguousarray(np.vstack(blocks))  # (Σ layers, dim + 1)
+        out = np.zeros((dim + 1, fw[-1] + widths[-1]))
+        out[:dim, : fw[-1]] = fc[-1][0] * scale
+        out[dim, fw[-1] :] = half * U[-1][0]
+        self.U_back = [np.ascontiguousarray(u.T) for u in U[:-1]]
+        self.W_back_T = np.ascontiguousarray(self.W_back.T)
+        template = np.zeros((dim + 1, 2))
+        template[dim] = 1.0
+        return template, first, [None, *(np.ascontiguousarray(m.T) for m in mixes)], stages, out
 
     # -- shared body ------------------------------------------------------------------------
     def _act(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -97,7 +152,10 @@ class QueryPath:
         h = a @ self.fc_out
         fhat = h[:-1]
         fhat -= h[-1]
-        if self.damping:
+        if self.damping and self.start:
+            t = _clip((np.sqrt(np.einsum("ij,ij->i", x, x)) - self.start) / self.ramp_width, 0.0, 1.0)
+            fhat -= (self.damping * t * t * (3.0 - 2.0 * t))[:, None] * x
+        elif self.damping:
             fhat -= self.damping * x
 
         z, s = self._act(A[:, self.ic_slices[0]])
@@ -145,6 +203,8 @@ class QueryPath:
 
     # -- queries ----------------------------------------------------------------------------
     def predict(self, x: np.ndarray) -> np.ndarray:
+        if len(x) == 1 and self.fused is not None:
+            return self._one(x)
         fhat, dg, grad = self._body(x)
         if len(x) == 1:
             return self._single(x, fhat, float(dg[0]), grad)
@@ -157,6 +217,78 @@ class QueryPath:
         if at_goal.any():
             fhat[at_goal] = 0.0
         return fhat
+
+    def _one(self, x: np.ndarray) -> np.ndarray:
+        """f at one state (1, dim) through the fused matrices; the goal rides along as row 2, as in ``_body``."""
+        xs = x[0].tolist()
+        if not any(xs):
+            return np.zeros_like(x)
+        template, first, mixes, stages, out = self.fused
+        xa = template.copy()
+        xa[: self.dim, :1] = x.T
+        pre = first.dot(xa)
+        smooth = self.smooth
+        slopes = []
+        acts = None
+        for mix, (block, nf, f_sl, u_sl, v_sl, width) in zip(mixes, stages):
+            if mix is None:
+                p = pre[block]
+            else:
+                p = mix.dot(acts)
+                p += pre[block]
+            acts = np.empty((width, 2))
+            np.tanh(p[f_sl], acts[:nf])
+            z = acts[nf:]
+            u = p[u_sl]
+            if smooth:
+                s = _clip(u, 0.0, 1.0)
+                np.subtract(p[v_sl], s, z)
+                z *= s
+            else:
+                np.maximum(u, 0.0, out=z)
+                s = u > 0.0
+            slopes.append(s[:, 0])
+        *h, (g_x, g_0) = out.dot(acts).tolist()
+        # ∂g/∂(pre-activations), backwards, with the unhalved U: the slopes are σ₁' itself
+        delta = slopes[-1] * self.u_out
+        deltas = [delta]
+        for k in range(len(self.U_back) - 1, -1, -1):
+            delta = self.U_back[k].dot(delta)
+            delta *= slopes[k]
+            deltas.append(delta)
+        stacked = deltas[0] if len(deltas) == 1 else np.concatenate(deltas[::-1])
+        grad = self.W_back_T.dot(stacked).tolist()
+        dg = g_x - g_0
+        for xi, wi in zip(xs, self.g_pass):
+            dg += wi * xi
+        if smooth:
+            ds = 0.0 if dg <= 0.0 else (dg if dg < 1.0 else 1.0)
+            sig = ds * (dg - 0.5 * ds)
+        else:
+            ds = 1.0 if dg > 0.0 else 0.0
+            sig = dg * ds
+        nx = 0.0
+        for xi in xs:
+            nx += xi * xi
+        kappa = self.damping
+        if kappa and self.start:
+            t = (math.sqrt(nx) - self.start) / self.ramp_width
+            kappa = 0.0 if t <= 0.0 else (kappa if t >= 1.0 else kappa * t * t * (3.0 - 2.0 * t))
+        eps2 = 2.0 * self.eps
+        dot = norm2 = 0.0
+        fs, gv = [], []
+        for xi, (hx, h0), gi, wi in zip(xs, h, grad, self.w_out_list):
+            fi = hx - h0 - kappa * xi
+            gi = ds * (gi + wi) + eps2 * xi
+            fs.append(fi)
+            gv.append(gi)
+            dot += gi * fi
+            norm2 += gi * gi
+        viol = dot + self.alpha * (self.width * sig + self.eps * nx)
+        if viol > 0.0 and norm2 > 0.0:
+            c = viol / norm2
+            fs = [fi - c * gi for fi, gi in zip(fs, gv)]
+        return np.array([fs])
 
     def _single(self, x, fhat, dg, grad) -> np.ndarray:
         """The scalar tail of ``_finish`` and the projection for one state, on Python floats."""

@@ -28,7 +28,10 @@ class IL2S(Learner):
     alpha         decay rate α of the certificate V̇ ≤ −αV, in 1 / (the data's time unit)
     eps           weight ε of the quadratic term of V, in normalised coordinates (states / scale)
     d             width of the smooth ReLU's quadratic segment (normalised units of g)
-    damping       κ of the linear term −κx in f̂, in 1 / (time unit): a far field that points home
+    damping       κ of the far-field pull −κρ(‖x‖)x in f̂, in 1 / (time unit): it points home where h
+                  has no data
+    damping_radius  where the pull starts, as a multiple of the demos' largest distance to the goal
+                  (ρ = 0 inside, a C¹ ramp over the next 25 %, 1 beyond); 0: everywhere
     fcnn_widths   hidden widths of the nominal FCNN (tanh)
     icnn_widths   hidden widths of the ICNN g
     activation    "smooth_relu" (C¹, the method) or "relu" (the paper's ablation: V not C¹)
@@ -48,11 +51,12 @@ class IL2S(Learner):
         alpha: float = 0.5,
         eps: float = 0.01,
         d: float = 0.1,
-        damping: float = 0.2,
+        damping: float = 0.1,
+        damping_radius: float = 0.0,
         fcnn_widths: tuple[int, ...] = (64, 64),
         icnn_widths: tuple[int, ...] = (32, 32),
         activation: str = "smooth_relu",
-        epochs: int = 600,
+        epochs: int = 1200,
         lr: float = 3e-3,
         batch_size: int = 256,
         subsample: int = 4,
@@ -62,6 +66,7 @@ class IL2S(Learner):
         self.eps = eps
         self.d = d
         self.damping = damping
+        self.damping_radius = damping_radius
         self.fcnn_widths = fcnn_widths
         self.icnn_widths = icnn_widths
         self.activation = activation
@@ -81,16 +86,21 @@ class IL2S(Learner):
         x, xd = _training_points(demos, int(self.subsample))
         # one scale for all axes: a uniform scaling keeps the geometry of V and of the projection
         scale = max(float(np.abs(x).max()), 1e-12)
+        states, _ = demos.stacked()
+        start = float(self.damping_radius) * float(np.sqrt((states * states).sum(1)).max()) / scale
         threads = torch.get_num_threads()
         # these networks are tiny: one thread is as fast, and the result cannot depend on the core count
         torch.set_num_threads(1)
+        # some shapes drive gradients into subnormal doubles, which the CPU handles ~100x slower:
+        # flushing them to zero made Angle's fit 2.8x faster (and stays deterministic)
+        torch.set_flush_denormal(True)
         try:
             gen = torch.Generator().manual_seed(int(self.seed))
             torch.manual_seed(int(self.seed))
             model = StableDynamics(
                 x.shape[1], _ints(self.fcnn_widths), _ints(self.icnn_widths),
                 alpha=float(self.alpha), eps=float(self.eps), d=float(self.d), kind=self.activation,
-                damping=float(self.damping),
+                damping=float(self.damping), damping_start=start,
             ).double()
             X = torch.from_numpy(x / scale)
             Y = torch.from_numpy(xd / scale)
@@ -122,14 +132,17 @@ class IL2S(Learner):
             bar.close()
         finally:
             torch.set_num_threads(threads)
+            torch.set_flush_denormal(False)  # torch's default; it has no getter to restore a caller's choice
         self.loss_history_ = history
-        self._set_state(_export(model, scale))
+        self._set_state({**_export(model, scale), "damping_start": np.array(start)})
         self.dim_ = x.shape[1]
         return self
 
     # -- queries ----------------------------------------------------------------------------
     def predict(self, x):
-        x = self._check_input(x)
+        # the control loop's (1, dim) float64 array skips the general input check (a microsecond)
+        if type(x) is not np.ndarray or x.shape != self._one_shape or x.dtype != np.float64:
+            x = self._check_input(x)
         return self._path.predict(x)
 
     def lyapunov(self, x):
@@ -163,8 +176,11 @@ class IL2S(Learner):
         self.loss_history_ = state.pop("loss_history")
         self._set_state(state)
 
+    _one_shape = None  # (1, dim) once fitted or loaded: until then every input takes the full check
+
     def _set_state(self, state: dict[str, np.ndarray]) -> None:
         self._state = state
+        self._one_shape = (1, np.asarray(state["icnn_W"]).shape[1])
         self._path = QueryPath(state, alpha=self.alpha, eps=self.eps, d=self.d, kind=self.activation,
                                damping=self.damping)
 

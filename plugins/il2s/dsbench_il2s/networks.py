@@ -13,6 +13,8 @@ import math
 import torch
 from torch import nn
 
+from dsbench_il2s.inference import RAMP_WIDTH
+
 ACTIVATIONS = ("smooth_relu", "relu")
 
 
@@ -31,18 +33,28 @@ def activation(z: torch.Tensor, kind: str, d: float) -> tuple[torch.Tensor, torc
     raise ValueError(f"activation must be one of {ACTIVATIONS}, got {kind!r}")
 
 
+def ramp(r: torch.Tensor, start: float) -> torch.Tensor:
+    """ρ(r): 0 up to ``start``, a C¹ smoothstep up to 1.25 ``start``, 1 beyond (1 everywhere if start = 0)."""
+    if start <= 0.0:
+        return torch.ones_like(r)
+    t = ((r - start) / (RAMP_WIDTH * start)).clamp(0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
 class Nominal(nn.Module):
-    """f̂(x) = h(x) − h(0) − κx with h a tanh FCNN: the goal is an equilibrium of f̂ by construction.
+    """f̂(x) = h(x) − h(0) − κ ρ(‖x‖) x with h a tanh FCNN: the goal is an equilibrium of f̂ by construction.
 
     The tanh units saturate away from the demos, where h tends to a constant drift; the linear
-    term κx (κ ≥ 0, ``damping``) turns that far field into a pull towards the goal.
+    term (κ ≥ 0, ``damping``) turns that far field into a pull towards the goal. ρ switches it
+    on only beyond ``start`` (the demos' reach), so inside, h fits the demos unhindered.
     """
 
-    def __init__(self, dim: int, widths: tuple[int, ...], damping: float = 0.0):
+    def __init__(self, dim: int, widths: tuple[int, ...], damping: float = 0.0, start: float = 0.0):
         super().__init__()
         sizes = (dim, *widths, dim)
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
         self.damping = damping
+        self.start = start
 
     def h(self, x: torch.Tensor) -> torch.Tensor:
         for layer in self.layers[:-1]:
@@ -52,7 +64,11 @@ class Nominal(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x has the origin appended as its last row; returns f̂ for the other rows."""
         h = self.h(x)
-        return h[:-1] - h[-1:] - self.damping * x[:-1]
+        x = x[:-1]
+        if not self.damping:
+            return h[:-1] - h[-1:]
+        pull = self.damping * ramp((x * x).sum(1).sqrt(), self.start)
+        return h[:-1] - h[-1:] - pull[:, None] * x
 
 
 class ICNN(nn.Module):
@@ -111,10 +127,10 @@ class StableDynamics(nn.Module):
     """f = f̂ − ∇V · ReLU(∇Vᵀf̂ + αV) / ‖∇V‖² with V(x) = σ(g(x) − g(0)) + ε‖x‖²."""
 
     def __init__(self, dim: int, fcnn_widths, icnn_widths, *, alpha: float, eps: float, d: float, kind: str,
-                 damping: float = 0.0):
+                 damping: float = 0.0, damping_start: float = 0.0):
         super().__init__()
         activation(torch.zeros(1), kind, d)  # fail early on an unknown activation
-        self.nominal = Nominal(dim, tuple(fcnn_widths), damping)
+        self.nominal = Nominal(dim, tuple(fcnn_widths), damping, damping_start)
         self.icnn = ICNN(dim, tuple(icnn_widths))
         self.alpha, self.eps, self.d, self.kind = alpha, eps, d, kind
 

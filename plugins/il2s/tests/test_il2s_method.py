@@ -146,7 +146,9 @@ def test_numpy_query_path_matches_an_autograd_reimplementation(trained, gshape):
     zero = torch.zeros(1, 2, dtype=torch.float64)
     V = activation(g(x) - g(zero), "smooth_relu", a.d)[0] + a.eps * (x * x).sum(1)
     (grad_v,) = torch.autograd.grad(V.sum(), x)
-    fhat = h(x) - h(zero) - a.damping * x
+    r = (x * x).sum(1).sqrt().detach()
+    t = ((r - s["damping_start"]) / (0.25 * s["damping_start"])).clamp(0, 1) if s["damping_start"] > 0 else 1 + 0 * r
+    fhat = h(x) - h(zero) - (a.damping * t * t * (3 - 2 * t))[:, None] * x
     coef = torch.relu((grad_v * fhat).sum(1) + a.alpha * V) / (grad_v * grad_v).sum(1)
     f = (fhat - coef[:, None] * grad_v).detach().numpy() * scale
     xs = x.detach().numpy() * scale
@@ -176,3 +178,46 @@ def test_relu_ablation_runs_the_same_path_and_is_not_c1(gshape):
 def test_unknown_activation_is_refused(gshape):
     with pytest.raises(ValueError, match="activation"):
         IL2S(activation="tanh", epochs=1).fit(gshape)
+
+
+@pytest.mark.parametrize("params", [
+    dict(),  # the fused layer-by-layer path
+    dict(activation="relu"),
+    dict(fcnn_widths=(16, 16, 16), icnn_widths=(8, 8, 8)),
+    dict(fcnn_widths=(16, 16), icnn_widths=(8,)),  # unequal depths: the unfused path
+    dict(damping=1.0, damping_radius=1.0),
+])
+def test_single_state_path_matches_the_batch_path(gshape, params):
+    model = IL2S(epochs=2, subsample=20, **params).fit(gshape)
+    assert (model._path.fused is not None) == (len(model.fcnn_widths) == len(model.icnn_widths))
+    x = sample_box(gshape, 200, scale=2.0, seed=10)
+    one = np.concatenate([model.predict(row[None]) for row in x])
+    np.testing.assert_allclose(one, model.predict(x), rtol=1e-10, atol=1e-12 * np.abs(x).max())
+    assert np.array_equal(model.predict(np.zeros((1, 2))), np.zeros((1, 2)))
+    # other inputs of one state still go through the general check
+    np.testing.assert_allclose(model.predict(x[0].tolist()), one[:1], rtol=1e-10)
+    with pytest.raises(ValueError):
+        model.predict(np.zeros((1, 3)))
+
+
+def test_far_field_pull_acts_only_outside_the_damping_radius(gshape):
+    from dsbench_il2s.inference import QueryPath
+
+    model = IL2S(epochs=2, subsample=20, damping=0.7, damping_radius=1.0).fit(gshape)
+    x_all, _ = gshape.stacked()
+    reach = np.linalg.norm(x_all, axis=1).max()
+    state = model.state_dict()
+    assert float(state["damping_start"]) * float(state["scale"]) == pytest.approx(reach)
+    undamped = QueryPath(state, alpha=model.alpha, eps=model.eps, d=model.d, kind=model.activation, damping=0.0)
+    rng = np.random.default_rng(11)
+    direction = rng.standard_normal((300, 2))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    radius = rng.uniform(0.0, 2.0, 300) * reach
+    x = direction * radius[:, None]
+    pull = undamped.parts(x)["nominal"] - model.nominal(x)
+    inside, outside = radius <= reach, radius >= 1.25 * reach
+    np.testing.assert_allclose(pull[inside], 0.0, atol=1e-12 * reach)
+    np.testing.assert_allclose(pull[outside], 0.7 * x[outside], rtol=1e-10)
+    ramp = ~inside & ~outside
+    share = np.einsum("ij,ij->i", pull[ramp], x[ramp]) / (0.7 * radius[ramp] ** 2)
+    assert np.all((share > 0) & (share < 1)) and np.all(np.diff(share[np.argsort(radius[ramp])]) >= -1e-12)
