@@ -28,6 +28,7 @@ from dsbench.errors import ModelFileError, NotFittedError
 from dsbench.provenance import versions_for
 
 FORMAT = "dsbench-model-v1"
+_FLOAT64 = np.dtype(np.float64)
 _META_KEY = "__dsbench_meta__"
 
 
@@ -86,8 +87,12 @@ class Learner:
 
     def _check_input(self, x) -> np.ndarray:
         """(n, d) float array; raises NotFittedError / ValueError with a clear message."""
-        if not self.is_fitted:
+        dim = getattr(self, "dim_", None)
+        if dim is None:
             raise NotFittedError(f"{type(self).__name__} is not fitted: call fit(demos) first")
+        # the control loop's case, checked in as few Python operations as possible (it runs at 500 Hz)
+        if type(x) is np.ndarray and x.dtype is _FLOAT64 and x.ndim == 2 and x.shape[1] == dim:
+            return x
         x = np.asarray(x, dtype=float)
         if x.ndim == 1:
             x = x[None, :]
