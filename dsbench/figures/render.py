@@ -30,7 +30,8 @@ def save_table(table: pd.DataFrame, out: Path, name: str, title: str) -> list[Pa
     from dsbench.leaderboard import fmt
 
     header = [str(c) for c in table.columns]
-    rows = [[fmt(v) if isinstance(v, float) else str(v) for v in r] for r in table.itertuples(index=False)]
+    rows = [[(fmt(v) if isinstance(v, float) else str(v)).replace("|", "\\|") for v in r]  # a cell's | is escaped
+            for r in table.itertuples(index=False)]
     md = "\n".join([f"# {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header),
                     *["| " + " | ".join(r) + " |" for r in rows], ""])
     md_path, csv_path = out / f"{name}.md", out / f"{name}.csv"
