@@ -37,10 +37,17 @@ def _pooled(rows: pd.DataFrame, metric: str, per_demo: bool) -> tuple[float, flo
     return float(np.mean(vals)), float(np.std(vals))
 
 
+def latest(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per (learner, parameters, dataset, seed): the newest, so a rerun under a new plugin
+    version supersedes the old row instead of being pooled with it."""
+    ordered = df.sort_values("date", kind="stable")
+    return ordered.drop_duplicates(["learner", "params", "dataset", "seed"], keep="last").sort_index()
+
+
 def summary(df: pd.DataFrame, metrics=DEFAULT_METRICS) -> tuple[pd.DataFrame, dict]:
     """One row per entry: <metric> mean, <metric>_std, rank_<metric>, mean_rank, jobs, failed."""
     evaluators = registry.evaluators()
-    df = df.copy()
+    df = latest(df)
     df["entry"] = [entry_label(l, p) for l, p in zip(df["learner"], df["params"])]
     ok = df[df["status"] == "ok"]
     metrics = [m for m in metrics if m in ok.columns]
@@ -75,7 +82,7 @@ def per_dataset(df: pd.DataFrame, metric: str) -> pd.DataFrame:
     """Rows: datasets; columns: entries; cells: (mean, std) of ``metric`` over demos and seeds."""
     evaluators = registry.evaluators()
     per_demo = evaluators.get(metric).per_demo if metric in evaluators else False
-    df = df.copy()
+    df = latest(df)
     df["entry"] = [entry_label(l, p) for l, p in zip(df["learner"], df["params"])]
     ok = df[df["status"] == "ok"]
     cells = {}

@@ -49,3 +49,12 @@ def test_per_dataset_and_formats(results):
     assert csv.splitlines()[0].startswith("entry,jobs,failed,dtw,dtw_std")
     html = render(results, "html", metrics=("dtw",))
     assert html.startswith("<!doctype html>") and "<td>b</td>" in html
+
+
+def test_a_newer_row_supersedes_the_old_one(results):
+    newer = row("b", "lasa/X", [10.0, 10.0], 1.0)
+    newer["date"], newer["key"] = "e", "b-new-version"  # dates sort after "d"
+    table, _ = summary(pd.concat([results, pd.DataFrame([newer])], ignore_index=True), metrics=("dtw",))
+    t = table.set_index("entry")
+    assert t.loc["b", "jobs"] == 3  # X (new), Y, Y seed 1: the old X row is gone
+    assert t.loc["b", "dtw"] == pytest.approx(np.mean([10.0, 10.0, 2.0]))
