@@ -110,3 +110,21 @@ class TargetEstimator:
         # a still goal keeps its rotation object, so the loop can reuse what it derived from it
         R = self.R if turn @ turn < 1e-18 else rotations.rotvec_to_matrix(turn) @ self.R
         return R, self.p + self.v * tau, v, w, age
+
+
+class GoalStream:
+    """A stream of a tracked body's poses (``poll(t) -> (stamp, 4x4) or None``) composed with a fixed
+    TCP offset in the body's frame (a grasp handle, a docking port): the goal as streamed."""
+
+    def __init__(self, stream, offset: np.ndarray):
+        self.stream = stream
+        self.offset = offset
+        self._seen = None
+        self._out = None
+
+    def poll(self, t: float):
+        got = self.stream.poll(t)
+        if got is not self._seen:
+            self._seen = got
+            self._out = None if got is None else (got[0], got[1] @ self.offset)
+        return self._out

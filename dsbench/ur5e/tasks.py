@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dsbench.control.loop import ControlLoop, Limits, Trace
+from dsbench.control.target import GoalStream
 from dsbench.robot import rotations
 from dsbench.ur5e import model
 from dsbench.ur5e.demonstrator import local_transform
@@ -110,23 +111,6 @@ def starts(task: str) -> np.ndarray:
         turn = math.cos(mix) * axis + math.sin(mix) * np.cross(axis, side)
         out[i, 3:] = START_TURN * (1 if i % 2 == 0 else -1) * turn
     return out
-
-
-class GoalStream:
-    """The goal pose as streamed: the scene's body pose samples composed with a fixed TCP offset."""
-
-    def __init__(self, stream: PoseStream, offset: np.ndarray):
-        self.stream = stream
-        self.offset = offset
-        self._seen = None
-        self._out = None
-
-    def poll(self, t: float):
-        got = self.stream.poll(t)
-        if got is not self._seen:
-            self._seen = got
-            self._out = None if got is None else (got[0], got[1] @ self.offset)
-        return self._out
 
 
 @dataclass

@@ -138,6 +138,7 @@ def _sim_setup(args):
     """The PyBullet UR5e, connected, with the scene and arm start for a sim:TASK target (or home)."""
     import numpy as np
 
+    from dsbench.control.target import GoalStream
     from dsbench.ur5e import scenes, tasks
     from dsbench.ur5e.sim import UR5eSim
 
@@ -164,7 +165,7 @@ def _sim_setup(args):
                                dropout=args.sim_dropout, seed=int(rng.integers(2**31)))
     goal0 = body(0.0) @ offset
     robot.reset_joints(tasks.start_joints(goal0, tasks.starts(task)[args.sim_start], robot.tcp_offset))
-    return robot, tasks.GoalStream(stream, offset)
+    return robot, GoalStream(stream, offset)
 
 
 def cmd_run(args) -> int:

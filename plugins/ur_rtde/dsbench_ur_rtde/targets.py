@@ -20,7 +20,7 @@ goal in the robot base frame.
   the network does not reach the goal estimator's time steps.
 * :class:`ReplayTarget` (``log:FILE``): the goal poses of an earlier run log, replayed on their
   timestamps (a run on the arm replayed on the sim).
-* the sim's moving satellite (``sim:docking``, ``sim:grasp``): :class:`dsbench.ur5e.tasks.GoalStream`
+* the sim's moving satellite (``sim:docking``, ``sim:grasp``): :class:`dsbench.control.target.GoalStream`
   over the scene's 100 Hz :class:`~dsbench.ur5e.scenes.PoseStream`; built by the session.
 
 :class:`GuardedTarget` wraps any of them for the envelope (NaN, outliers, box, freshness).
@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dsbench.control.target import GoalStream
 from dsbench.errors import DsbenchError
 from dsbench.robot import rotations
 
@@ -189,24 +190,17 @@ class ReplayTarget:
         return self._latest
 
 
-class Offset:
-    """A tracked body's pose composed with the TCP goal in its frame (the docking port, a grasp handle)."""
+class Offset(GoalStream):
+    """A tracked body's pose composed with the TCP goal in its frame (the docking port, a grasp handle):
+    the sim tasks' goal stream, with the offset given as a UR pose."""
 
     def __init__(self, source, offset_pose):
-        self.source = source
-        self.offset = rotations.pose_to_matrix(np.asarray(offset_pose, dtype=float))
-        self._seen = None
-        self._out = None
-
-    def poll(self, t: float):
-        got = self.source.poll(t)
-        if got is not self._seen:
-            self._seen = got
-            self._out = None if got is None else (got[0], got[1] @ self.offset)
-        return self._out
+        super().__init__(source, rotations.pose_to_matrix(np.asarray(offset_pose, dtype=float)))
 
     def __getattr__(self, name):  # stats(), drain_rejects(), close() of the wrapped source
-        return getattr(self.source, name)
+        if name == "stream":  # not set yet: no recursion
+            raise AttributeError(name)
+        return getattr(self.stream, name)
 
 
 def _rotation_angle(Ra, Rb) -> float:
