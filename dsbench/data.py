@@ -80,9 +80,12 @@ def make_demo(t, x, xd=None, *, label: str = "", where: str = "") -> Demo:
         if xd.shape != x.shape:
             raise DataError(f"{loc}ragged: velocities have shape {xd.shape} but x has {x.shape}")
         _check_finite(xd, "xd", loc)
-    for arr in (t, x, xd):
-        arr.setflags(write=False)
-    return Demo(t=t, x=x, xd=xd, label=label)
+    return Demo(t=_read_only(t), x=_read_only(x), xd=_read_only(xd), label=label)
+
+
+def _read_only(arr: np.ndarray) -> np.ndarray:
+    arr.setflags(write=False)
+    return arr
 
 
 def _check_finite(arr: np.ndarray, fieldname: str, loc: str) -> None:
@@ -180,5 +183,5 @@ def demo_set(name, demos_raw, *, goal=None, units=("m", "s"), source="", meta=No
     goal = np.mean([d.x[-1] for d in built], axis=0) if goal is None else np.asarray(goal, dtype=float).reshape(-1)
     if goal.shape != (dims[0],):
         raise DataError(f"{where}: goal has {goal.size} values but the demos have dimension {dims[0]}")
-    shifted = tuple(make_demo(d.t, d.x - goal, d.xd, label=d.label) for d in built)
+    shifted = tuple(Demo(t=d.t, x=_read_only(d.x - goal), xd=d.xd, label=d.label) for d in built)  # validated above
     return DemoSet(name=name, demos=shifted, goal=goal, units=tuple(units), source=source, meta=dict(meta or {}))
