@@ -179,6 +179,9 @@ def test_a_safety_hook_can_stop_the_run_and_the_reason_is_recorded():
         trace = loop.run(5.0)
     assert trace.outcome == "safety_stop: left the workspace box"
     assert trace.tcp_pose[-1, 0] <= 0.6 + 1e-3 and trace.t[-1] < 2.0
+    # the cycle that tripped the hook is the last row, with nothing commanded
+    assert trace.tcp_pose[-1, 0] > 0.6 and trace.tcp_pose[-2, 0] <= 0.6
+    assert np.array_equal(trace.command[-1], np.zeros(6)) and np.any(trace.command[-2] != 0)
     assert np.array_equal(arm.target, np.zeros(6)), "the arm is stopped after the run"
 
 
@@ -240,3 +243,24 @@ def test_a_target_displacement_does_not_kick_the_command():
     after = trace.t >= 1.0
     assert np.max(speed[after]) < 2.0 * 0.08 * 1.05  # the DS alone: rate × distance, no velocity spike
     assert np.linalg.norm(trace.tcp_pose[-1, :3] - target.pose(4.0)[:3, 3]) < 0.005
+
+
+def test_kinematic_guard_stops_before_a_joint_limit_and_only_when_heading_into_a_singularity():
+    from dsbench.control import KinematicGuard
+    from dsbench.control.loop import Cycle
+
+    # a fake arm whose "manipulability" is |q0| (Jacobian diag(q0, 1, ..., 1))
+    guard = KinematicGuard(lambda q: np.diag([q[0], 1, 1, 1, 1, 1]), min_manipulability=0.1, joint_limit=6.0,
+                           joint_margin=0.2, lookahead=0.5)
+    cycle = Cycle(q=np.array([0.05, 0, 0, 0, 5.0, 0]), qd=np.array([0.2, 0, 0, 0, 0, 0]))
+    command = np.ones(6)
+    assert guard(cycle, command) is command  # low but rising: leaving the singularity is allowed
+    cycle.qd = np.array([0.0, 0, 0, 0, 0, 0])
+    assert guard(cycle, command) is command  # at rest near it: allowed too
+    cycle.q[0], cycle.qd[0] = 0.3, -0.5  # fine now, but under 0.1 within the lookahead
+    with pytest.raises(SafetyStop, match="singularity"):
+        guard(cycle, command)
+    cycle.q[0], cycle.qd[0] = 1.0, 0.0
+    cycle.qd[4] = 2.0  # joint 4 at 5.0 rad would pass 5.8 within 0.5 s
+    with pytest.raises(SafetyStop, match="joint 4"):
+        guard(cycle, command)

@@ -94,3 +94,22 @@ def test_dsbench_sim_runs_a_model_file_and_reports_errors_in_one_line(cli, tmp_p
     assert "--start index must be 0 to 7" in bad.stderr
     wrong = cli("sim", "-m", model, "--task", "ur5e/stack")
     assert wrong.returncode == 2 and "unknown task" in wrong.stderr
+
+
+class Outward:
+    """Not a DS at all: a constant velocity away from the goal (goal frame), as a policy gone wrong far from its data."""
+
+    dim_ = 3
+
+    def predict(self, x):
+        return np.tile([0.0, -0.3, 0.0], (len(x), 1))
+
+
+def test_a_policy_that_drives_the_arm_into_a_singularity_is_stopped_before_any_violation():
+    r = tasks.run("ur5e/docking", PosePolicy(Outward()), 0, time_limit=10.0)
+    assert r.outcome.startswith("safety_stop: heading into a singularity"), r.line()
+    assert r.joint_violations == 0 and r.speed_violations == 0, r.line()
+    assert not r.success
+    # the tripping cycle is recorded, with nothing commanded
+    assert np.array_equal(r.trace.command[-1], np.zeros(6))
+    assert r.trace.t[-1] - r.trace.t[0] < 9.0

@@ -169,7 +169,7 @@ class ControlLoop:
         trace = Trace(rows, period)
         cycle = Cycle()
         t_end = robot.time() + duration - 0.5 * period
-        last_stamp = last_goal_R = goal_rotvec = None
+        last_stamp = self._last_goal_R = self._goal_rotvec = None
         k = 0
         try:
             while True:
@@ -197,8 +197,14 @@ class ControlLoop:
                 if k == 0:
                     for hook in self.hooks:
                         getattr(hook, "reset", lambda *_: None)(robot, cycle)
-                for hook in self.hooks:
-                    command = hook(cycle, command)
+                try:
+                    for hook in self.hooks:
+                        command = hook(cycle, command)
+                except SafetyStop:
+                    # the cycle that tripped a hook is part of the record (with no command sent)
+                    self._record(rows[k], cycle, np.zeros(6))
+                    k += 1
+                    raise
                 cycle.command = command
                 if (self.close_gripper and not cycle.gripper_closed and estimator.ready
                         and state[0] ** 2 + state[1] ** 2 + state[2] ** 2 < pos_tol**2
@@ -206,14 +212,7 @@ class ControlLoop:
                     robot.gripper_close()
                     cycle.gripper_closed = True
                     self._event(trace, "gripper_close", cycle)
-                row = rows[k]
-                row[0] = t
-                row[_Q], row[_QD], row[_POSE], row[_SPEED] = cycle.q, cycle.qd, pose, cycle.tcp_speed
-                row[_GOAL.start:_GOAL.start + 3] = goal_p
-                if goal_R is not last_goal_R:
-                    last_goal_R, goal_rotvec = goal_R, rotations.matrix_to_rotvec(goal_R)
-                row[_GOAL.start + 3:_GOAL.stop] = goal_rotvec
-                row[_CMD] = command
+                self._record(rows[k], cycle, command)
                 k += 1
                 if stop is not None and stop(cycle):
                     trace.outcome = "stopped"
@@ -239,6 +238,15 @@ class ControlLoop:
             except Exception as exc:  # a faulted or stopped arm may refuse; the run's own error wins
                 trace.outcome = f"{trace.outcome}; stop refused: {type(exc).__name__}: {exc}".lstrip("; ")
         return trace
+
+    def _record(self, row: np.ndarray, cycle: Cycle, command: np.ndarray) -> None:
+        row[0] = cycle.t
+        row[_Q], row[_QD], row[_POSE], row[_SPEED] = cycle.q, cycle.qd, cycle.pose, cycle.tcp_speed
+        row[_GOAL.start:_GOAL.start + 3] = cycle.goal_p
+        if cycle.goal_R is not self._last_goal_R:  # the goal's rotation vector only when it changed
+            self._last_goal_R, self._goal_rotvec = cycle.goal_R, rotations.matrix_to_rotvec(cycle.goal_R)
+        row[_GOAL.start + 3:_GOAL.stop] = self._goal_rotvec
+        row[_CMD] = command
 
     def _event(self, trace: Trace, name: str, cycle: Cycle) -> None:
         trace.events[name] = cycle.t

@@ -69,3 +69,43 @@ class AccelerationLimit(SafetyHook):
         _scale_to(delta[3:], self.angular_step)
         self.previous = self.previous + delta
         return self.previous.copy()
+
+
+class KinematicGuard(SafetyHook):
+    """Stop before a joint reaches its end of travel, or before the arm moves deeper into a singularity.
+
+    Both are judged on the measured joints extrapolated ``lookahead`` seconds at their measured
+    speeds, so the arm still has room to brake. Near a singularity (Yoshikawa's manipulability
+    √det(J Jᵀ) under ``min_manipulability``) a bounded TCP twist needs unbounded joint speeds: a
+    controller that damps them no longer moves the TCP as commanded and the arm can lurch (in
+    PyBullet as on a real UR, which then faults). A DS is stable, not confined: far from its
+    demonstrations it may sweep the TCP on a detour into such a pose. Leaving a singular pose
+    is allowed (a start may lie close to one); heading further in ends the run, which then
+    fails cleanly instead of violating a limit. ``jacobian(q)`` returns the (6, 6) TCP Jacobian.
+    """
+
+    def __init__(self, jacobian, *, min_manipulability: float, joint_limit: float, joint_margin: float,
+                 lookahead: float):
+        self.jacobian = jacobian
+        self.min_manipulability = float(min_manipulability)
+        self.joint_limit = float(joint_limit)
+        self.joint_margin = float(joint_margin)
+        self.lookahead = float(lookahead)
+
+    def manipulability(self, q: np.ndarray) -> float:
+        jac = self.jacobian(q)
+        return math.sqrt(max(float(np.linalg.det(jac @ jac.T)), 0.0))
+
+    def __call__(self, cycle, command):
+        ahead = cycle.q + self.lookahead * cycle.qd
+        worst = int(np.argmax(np.abs(ahead)))
+        if abs(ahead[worst]) > self.joint_limit - self.joint_margin:
+            raise SafetyStop(f"joint {worst} heading to {ahead[worst]:.3f} rad, within {self.joint_margin} rad of "
+                             f"its limit ±{self.joint_limit:.3f}")
+        m_ahead = self.manipulability(ahead)
+        if m_ahead < self.min_manipulability:
+            m_now = self.manipulability(cycle.q)
+            if m_ahead < m_now - 1e-6:  # falling, not just rounding at rest
+                raise SafetyStop(f"heading into a singularity: manipulability {m_now:.4f} falling to {m_ahead:.4f} "
+                                 f"(< {self.min_manipulability}) at q = {np.round(cycle.q, 3).tolist()}")
+        return command

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dsbench.control.safety import KinematicGuard
 from dsbench.robot.rotations import matrix_to_rotvec
 
 # Official UR5e DH parameters (m, rad): T_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)
@@ -29,6 +30,9 @@ DH_ALPHA = np.array([math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0])
 JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 JOINT_LIMIT = 2 * math.pi  # rad, every joint
 JOINT_SPEED_LIMIT = math.pi  # rad/s, every joint
+JOINT_MARGIN = 0.2  # rad from a joint's limit at which kinematic_guard stops a run
+MIN_MANIPULABILITY = 0.01  # √det(J Jᵀ): kinematic_guard stops a run heading below it
+GUARD_LOOKAHEAD = 0.2  # s the guard extrapolates the measured joint speeds
 JOINT_TORQUE_LIMIT = np.array([150.0, 150.0, 150.0, 28.0, 28.0, 28.0])  # N m, UR5e size 3 / size 1 joints
 LINK_MASS = (4.0, 3.761, 8.058, 2.846, 1.37, 1.3, 0.365)  # base, shoulder .. wrist 3 (kg)
 
@@ -87,6 +91,16 @@ def jacobian(q, tcp_offset: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     jac[2] = axes[:, 0] * d[:, 1] - axes[:, 1] * d[:, 0]
     jac[3:] = axes.T
     return jac, tcp
+
+
+def kinematic_guard(tcp_offset: float = DEFAULT_TCP_OFFSET) -> KinematicGuard:
+    """The safety hook that stops a UR5e run before a joint's end of travel or deeper into a singularity.
+
+    Its manipulability threshold is where the simulated controller's damped least squares starts
+    to damp (``dsbench.ur5e.sim.MANIP_THRESHOLD``): above it the TCP moves exactly as commanded.
+    """
+    return KinematicGuard(lambda q: jacobian(q, tcp_offset)[0], min_manipulability=MIN_MANIPULABILITY,
+                          joint_limit=JOINT_LIMIT, joint_margin=JOINT_MARGIN, lookahead=GUARD_LOOKAHEAD)
 
 
 # -- URDF ------------------------------------------------------------------------------------

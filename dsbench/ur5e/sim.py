@@ -24,7 +24,7 @@ HOME_Q = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
 # Damping of the least-squares inverse grows as the manipulability sqrt(det J J^T) falls below
 # MANIP_THRESHOLD (Nakamura & Hanafusa), so tracking is exact away from singularities and
 # joint speeds stay bounded near them.
-MANIP_THRESHOLD = 0.01
+MANIP_THRESHOLD = model.MIN_MANIPULABILITY
 MAX_DAMPING = 0.05
 
 _FINGERS = (8, 9)  # joint indices of the two finger sliders in the generated URDF

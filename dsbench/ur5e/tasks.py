@@ -226,8 +226,12 @@ def run(task: str, policy, start, *, condition: Condition = Condition("clean"), 
         setup = _Setup(task, robot, condition, [seed, index + 1])
         robot.reset_joints(start_joints(setup.goal(0.0), state, robot.tcp_offset))
         monitor = _Monitor(task, setup, robot)
+        # the TCP limits, and a stop before a joint's end of travel or deeper into a singularity
+        # (where a real arm's controller would fault): a wandering policy fails its run
+        # instead of violating limits
+        hooks = [*limits.hooks(robot.period), model.kinematic_guard(robot.tcp_offset)]
         loop = ControlLoop(robot, policy, setup.stream, limits=limits, close_gripper=task == "ur5e/grasp",
-                           grasp_tolerance=GRASP_TOLERANCE, on_event=setup.on_event)
+                           grasp_tolerance=GRASP_TOLERANCE, hooks=hooks, on_event=setup.on_event)
         trace = loop.run(time_limit, stop=monitor)
     if record is not None:
         trace.write_csv(record)
