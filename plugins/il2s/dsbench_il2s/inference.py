@@ -1,327 +1,292 @@
-"""The query path: the trained IL2S policy as plain numpy, in the data's units.
+"""The query path: the trained IL2S policy without autograd, in the data's units.
 
-The robot calls ``predict`` on one state at 500 Hz, and each numpy call costs about a
-microsecond whatever its size, so this module is written to make few calls: the weights are
-rearranged once, when a model is fitted or loaded, and a query is a short run of products.
+The robot calls ``predict`` on one state at 500 Hz. Through numpy, each array operation costs
+about a microsecond whatever its size, and a forward-and-backward pass of two small networks
+needs dozens of them; so up to ``BATCH`` states go through one compiled loop (numba), with the
+ICNN gradient written out. Larger batches go through the same expression vectorised in numpy,
+where BLAS beats the loop (``_batch``); tests hold the two to each other and to autograd.
 
-* One product gives every term that is affine in x: the FCNN's first pre-activation and all the
-  ICNN's passthrough terms W_i x + b_i (a column of ones carries the biases).
-* The goal rides along as one more row, so g(0) and h(0) come out of the same products as g(x)
-  and h(x): recomputed on every call, never cached.
-* The output bias of h cancels in f̂ = h(x) − h(0) and is dropped.
-* The normalisation's length scale is folded into the weights on the way in and out;
-  V(x) = V_n(x / scale) and the projection formula are the same in either coordinate system.
-* The ICNN runs on pre-activations divided by the smoothing width d: σ(d u) = d σ₁(u) with σ₁
-  the smooth ReLU of width 1 (and ReLU likewise), so an activation is s = clip(u, 0, 1),
-  σ₁ = s (u − s/2), σ₁' = s: four ufuncs, no division.
-* One state (the control loop) has its own path, which counts numpy calls: the FCNN and the
-  ICNN run side by side as one block-diagonal product per layer (when they have the same depth),
-  each layer's activations written into one buffer, the biases of the FCNN's later layers
-  carried by the first product, the smooth ReLU in three ufuncs (the first product also yields
-  2u, and σ₁(u) = s (2u − s) / 2 with the 1/2 folded into the next weights), and the scalar
-  tail on Python floats, cheaper than numpy calls on arrays of two elements.
+Per call both paths first evaluate the goal itself, h(0), g(0) and ∇g(0), with the weights they
+are given (nothing is cached between calls), then for every state x, in the normalised
+coordinates the networks were trained in (x / scale):
+
+    f̂(x) = h(x) − h(0) − κ ρ(‖x‖) x
+    g₀(x) = g(x) − g(0) − ∇g(0)ᵀx          (anchor "tangent"; "value": g(x) − g(0))
+    V(x) = σ(g₀(x)) + ε ‖x‖²,   ∇V = σ'(g₀) ∇g₀ + 2εx
+    f(x) = f̂ − ∇V · max(0, ∇Vᵀf̂ + αV) / ‖∇V‖²     (0 at the goal, where ∇V = 0 and f̂ = 0)
+
+and map f back to the data's units. The same expression is what ``networks.py`` trains.
 """
 
 from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 #: width of the ramp of the far-field pull, as a fraction of the radius where it starts
 RAMP_WIDTH = 0.25
 
-# the ufunc behind np.clip: np.clip's Python wrapper costs several times the operation itself
-_clip = np.clip if not hasattr(np, "_core") else getattr(np._core.umath, "clip", np.clip)
+ANCHORS = ("tangent", "value")
+
+#: from this many states on, predict runs vectorised in numpy (BLAS) instead of the compiled loop
+BATCH = 64
+
+# indices into the kernel's parameter vector
+_ALPHA, _EPS, _D, _DAMPING, _START, _SMOOTH, _TANGENT = range(7)
+
+
+# reassociation lets LLVM vectorise the dot products; no assumption about NaN or inf
+_JIT = dict(cache=True, fastmath={"reassoc", "contract"})
+
+
+@numba.njit(**_JIT)
+def _tanh(u):
+    """tanh through one exp (within 1 ulp of libm's tanh, about 3x faster here)."""
+    e = math.exp(-2.0 * abs(u))
+    t = (1.0 - e) / (1.0 + e)
+    return t if u >= 0.0 else -t
+
+
+@numba.njit(**_JIT)
+def _act(u, d, inv_d, smooth):
+    """σ(u), σ'(u): the smooth ReLU of width d (inv_d = 1 / d: no division per unit), or ReLU."""
+    if u <= 0.0:
+        return 0.0, 0.0
+    if not smooth:
+        return u, 1.0
+    if u < d:
+        s = u * inv_d
+        return 0.5 * u * s, s
+    return u - 0.5 * d, 1.0
+
+
+def _act_array(u: np.ndarray, d: float, smooth: bool) -> tuple[np.ndarray, np.ndarray]:
+    """σ and σ' elementwise on an array (the batch path's ``_act``)."""
+    if smooth:
+        c = np.clip(u, 0.0, d)
+        return c * (u - 0.5 * c) / d, c / d
+    return np.maximum(u, 0.0), (u > 0.0).astype(float)
+
+
+@numba.njit(**_JIT)
+def _fcnn(x, fc_w, fc_b, h, a, b):
+    """h(x) into ``h``: tanh hidden layers, linear output. a, b: scratch."""
+    dim = x.shape[0]
+    a[:dim] = x
+    n_in = dim
+    layers = len(fc_w)
+    for k in range(layers):
+        W, bias = fc_w[k], fc_b[k]
+        for o in range(W.shape[0]):
+            acc = bias[o]
+            for i in range(n_in):
+                acc += W[o, i] * a[i]
+            b[o] = _tanh(acc) if k < layers - 1 else acc
+        n_in = W.shape[0]
+        a[:n_in] = b[:n_in]
+    h[:] = a[:dim]
+
+
+@numba.njit(**_JIT)
+def _icnn(x, ic_W, ic_b, ic_U, edges, d, smooth, grad, z, s, delta):
+    """∇g(x) into ``grad``; returns g(x). z, s, delta: scratch.
+
+    z₁ = σ(W₀x + b₀), z_{i+1} = σ(U_i z_i + W_i x + b_i), g = u z_L + w x + b, with W and b
+    stacked over the layers (layer i: rows edges[i]:edges[i+1], then g's row) and ic_U the U_i
+    then u (a tuple, never empty). z, σ' and δ hold every hidden layer side by side likewise.
+    """
+    dim = x.shape[0]
+    inv_d = 1.0 / d
+    hidden = len(edges) - 1
+    # (each array is taken out of its tuple once per layer: numba counts a reference per access)
+    for k in range(hidden):
+        lo, hi = edges[k], edges[k + 1]
+        for o in range(lo, hi):
+            acc = ic_b[o]
+            for j in range(dim):
+                acc += ic_W[o, j] * x[j]
+            z[o] = acc
+        if k:
+            U = ic_U[k - 1]
+            plo = edges[k - 1]
+            for o in range(lo, hi):
+                acc = z[o]
+                for i in range(U.shape[1]):
+                    acc += U[o - lo, i] * z[plo + i]
+                z[o] = acc
+        for o in range(lo, hi):
+            z[o], s[o] = _act(z[o], d, inv_d, smooth)
+    top = edges[hidden]
+    u = ic_U[hidden - 1]
+    plo = edges[hidden - 1]
+    g = ic_b[top]
+    for j in range(dim):
+        g += ic_W[top, j] * x[j]
+    for i in range(u.shape[1]):
+        g += u[0, i] * z[plo + i]
+    # backward: δ_i = ∂g/∂(pre-activations of layer i); ∇g = w + Σ_i W_iᵀ δ_i
+    for i in range(u.shape[1]):
+        delta[plo + i] = u[0, i] * s[plo + i]
+    for k in range(hidden - 1, 0, -1):  # δ_{k−1} = (U_kᵀ δ_k) ∘ σ'_{k−1}, row by row of U (contiguous)
+        U = ic_U[k - 1]
+        lo, hi, plo = edges[k], edges[k + 1], edges[k - 1]
+        width = U.shape[1]
+        for i in range(width):
+            delta[plo + i] = 0.0
+        for o in range(lo, hi):
+            dl = delta[o]
+            for i in range(width):
+                delta[plo + i] += U[o - lo, i] * dl
+        for i in range(plo, plo + width):
+            delta[i] *= s[i]
+    for j in range(dim):
+        acc = ic_W[top, j]
+        for o in range(top):
+            acc += ic_W[o, j] * delta[o]
+        grad[j] = acc
+    return g
+
+
+@numba.njit(**_JIT)
+def _evaluate(x, scale, fc_w, fc_b, ic_W, ic_b, ic_U, edges, p, f, fhat, V, grad_v, coef):
+    """f, f̂, V, ∇V and the correction coefficient at the rows of x (data units in and out)."""
+    n, dim = x.shape
+    alpha, eps, d, damping, start = p[_ALPHA], p[_EPS], p[_D], p[_DAMPING], p[_START]
+    smooth, tangent = p[_SMOOTH] > 0.0, p[_TANGENT] > 0.0
+    width = dim
+    for W in fc_w:
+        width = max(width, W.shape[0])
+    a, b = np.empty(width), np.empty(width)
+    z, s, delta = np.empty(edges[-1]), np.empty(edges[-1]), np.empty(edges[-1])
+    h0, grad0, h, grad, xn = np.empty(dim), np.empty(dim), np.empty(dim), np.empty(dim), np.empty(dim)
+    # the goal's own terms, from the weights as they are now
+    zero = np.zeros(dim)
+    _fcnn(zero, fc_w, fc_b, h0, a, b)
+    g0 = _icnn(zero, ic_W, ic_b, ic_U, edges, d, smooth, grad0, z, s, delta)
+    if not tangent:
+        grad0[:] = 0.0
+    for r in range(n):
+        nx = 0.0
+        at_goal = True
+        for j in range(dim):
+            xn[j] = x[r, j] / scale
+            nx += xn[j] * xn[j]
+            at_goal = at_goal and x[r, j] == 0.0
+        _fcnn(xn, fc_w, fc_b, h, a, b)
+        g = _icnn(xn, ic_W, ic_b, ic_U, edges, d, smooth, grad, z, s, delta)
+        kappa = damping
+        if damping != 0.0 and start > 0.0:
+            t = min(max((math.sqrt(nx) - start) / (RAMP_WIDTH * start), 0.0), 1.0)
+            kappa = damping * t * t * (3.0 - 2.0 * t)
+        u = g - g0
+        for j in range(dim):
+            u -= grad0[j] * xn[j]
+        sig, dsig = _act(u, d, 1.0 / d, smooth)
+        v = sig + eps * nx
+        dot = norm2 = 0.0
+        for j in range(dim):
+            fj = h[j] - h0[j] - kappa * xn[j]
+            gj = dsig * (grad[j] - grad0[j]) + 2.0 * eps * xn[j]
+            fhat[r, j] = fj
+            grad_v[r, j] = gj
+            dot += gj * fj
+            norm2 += gj * gj
+        # ∇V vanishes only at the goal, where f̂ = 0 as well: no correction there, and no 0/0
+        c = max(dot + alpha * v, 0.0) / norm2 if norm2 > 0.0 else 0.0
+        for j in range(dim):
+            f[r, j] = 0.0 if at_goal else (fhat[r, j] - c * grad_v[r, j]) * scale
+            fhat[r, j] *= scale
+            grad_v[r, j] /= scale
+        V[r] = v
+        coef[r] = c * scale * scale
+    return f
 
 
 class QueryPath:
     """f, f̂, V and ∇V of a trained model; ``state`` as in ``IL2S.state_dict`` (normalised units)."""
 
     def __init__(self, state: dict[str, np.ndarray], *, alpha: float, eps: float, d: float, kind: str,
-                 damping: float = 0.0):
-        scale = float(state["scale"])
-        fc = [(np.asarray(state[f"fc{i}_w"], float), np.asarray(state[f"fc{i}_b"], float))
-              for i in range(int(state["fc_layers"]))]
+                 damping: float = 0.0, anchor: str = "tangent"):
+        if anchor not in ANCHORS:
+            raise ValueError(f"anchor must be one of {ANCHORS}, got {anchor!r}")
+        self.scale = float(state["scale"])
+        layers = int(state["fc_layers"])
+        # tuples, not lists: numba unboxes a tuple of arrays in well under a microsecond per call
+        self.fc_w = tuple(np.ascontiguousarray(state[f"fc{i}_w"], dtype=float) for i in range(layers))
+        self.fc_b = tuple(np.ascontiguousarray(state[f"fc{i}_b"], dtype=float) for i in range(layers))
         widths = [int(w) for w in state["icnn_widths"]]
-        W = np.asarray(state["icnn_W"], float) / scale  # passthrough weights acting on physical x
-        b = np.asarray(state["icnn_b"], float)
-        U = [np.asarray(state[f"icnn_U{i}"], float) for i in range(len(widths))]
-        dim = W.shape[1]
-
+        self.ic_W = np.ascontiguousarray(state["icnn_W"], dtype=float)  # (Σ widths + 1, dim)
+        self.ic_b = np.ascontiguousarray(state["icnn_b"], dtype=float)
+        # U₁ … U_{L−1} and the output's (1, last width) u
+        self.ic_U = tuple(np.ascontiguousarray(state[f"icnn_U{i}"], dtype=float) for i in range(len(widths)))
+        self.edges = np.concatenate([[0], np.cumsum(widths)]).astype(np.int64)  # layer i: units edges[i]:edges[i+1]
+        self.dim = self.ic_W.shape[1]
+        start = float(state["damping_start"]) if "damping_start" in state else 0.0
+        self.params = np.array([alpha, eps, d, damping, start, kind == "smooth_relu", anchor == "tangent"], float)
         self.smooth = kind == "smooth_relu"
-        width = float(d) if self.smooth else 1.0  # ReLU is positively homogeneous: nothing to fold
-        self.width = width
-        self.dim = dim
-        self.alpha = float(alpha)
-        self.damping = float(damping)
-        # where the far-field pull starts, physical units (0: everywhere), and its ramp's width
-        self.start = float(state["damping_start"]) * scale if "damping_start" in state else 0.0
-        self.ramp_width = RAMP_WIDTH * self.start
-        self.eps = float(eps) / scale ** 2
 
-        w0, b0 = fc[0]
-        first = np.vstack([np.hstack([w0.T / scale, W.T / width]), np.concatenate([b0, b / width])])
-        self.first = np.ascontiguousarray(first)  # (dim + 1, F1 + Σ widths + 1)
-        self.n_fc1 = w0.shape[0]
-        self.fc_hidden = [(np.ascontiguousarray(w.T), b_.copy()) for w, b_ in fc[1:-1]]
-        self.fc_out = np.ascontiguousarray(fc[-1][0].T * scale)
-        edges = self.n_fc1 + np.cumsum([0, *widths])
-        self.ic_slices = [slice(int(lo), int(hi)) for lo, hi in zip(edges[:-1], edges[1:])]
-        self.U_T = [np.ascontiguousarray(u.T) for u in U[:-1]]
-        self.U = [np.ascontiguousarray(u) for u in U[:-1]]
-        self.u_out = U[-1][0].copy()
-        self.W_back = np.ascontiguousarray(W[:-1])  # hidden layers' passthrough rows, in layer order
-        self.w_out = W[-1].copy()
-        self.w_out_list = self.w_out.tolist()
-        self.template = np.zeros((2, dim + 1))
-        self.template[:, dim] = 1.0
-        self.g_pass = (W[-1] / width).tolist()  # g's own passthrough, in units of d
-        self.fused = self._fuse(fc, W, b, U, widths, scale, width) if len(fc) - 1 == len(widths) else None
+    def _run(self, x: np.ndarray):
+        x = np.ascontiguousarray(x)
+        if len(x) >= BATCH:
+            return self._batch(x)
+        n = len(x)
+        f, fhat, grad_v = np.empty((n, self.dim)), np.empty((n, self.dim)), np.empty((n, self.dim))
+        V, coef = np.empty(n), np.empty(n)
+        _evaluate(x, self.scale, self.fc_w, self.fc_b, self.ic_W, self.ic_b, self.ic_U, self.edges,
+                  self.params, f, fhat, V, grad_v, coef)
+        return f, fhat, V, grad_v, coef
 
-    def _fuse(self, fc, W, b, U, widths, scale, width):
-        """The one-state path's matrices: per layer, FCNN and ICNN side by side in one product.
+    def _batch(self, x: np.ndarray):
+        """The kernel's expression vectorised over rows (numpy, BLAS), the goal as the last row."""
+        alpha, eps, d, damping, start = self.params[:5]
+        X = np.zeros((len(x) + 1, self.dim))
+        np.divide(x, self.scale, out=X[:-1])
+        h = X
+        for k, (w, b) in enumerate(zip(self.fc_w, self.fc_b)):
+            h = h @ w.T + b
+            if k < len(self.fc_w) - 1:
+                np.tanh(h, out=h)
+        P = X @ self.ic_W.T + self.ic_b
+        e = self.edges
+        slopes, z = [], None
+        for k in range(len(e) - 1):
+            u = P[:, e[k]:e[k + 1]] if k == 0 else P[:, e[k]:e[k + 1]] + z @ self.ic_U[k - 1].T
+            z, slope = _act_array(u, d, self.smooth)
+            slopes.append(slope)
+        g = z @ self.ic_U[-1][0] + P[:, e[-1]]
+        delta = slopes[-1] * self.ic_U[-1][0]
+        grad = delta @ self.ic_W[e[-2]:e[-1]] + self.ic_W[e[-1]]
+        for k in range(len(e) - 2, 0, -1):
+            delta = (delta @ self.ic_U[k - 1]) * slopes[k - 1]
+            grad += delta @ self.ic_W[e[k - 1]:e[k]]
+        Xn, n = X[:-1], len(x)
+        nx = np.einsum("ij,ij->i", Xn, Xn)
+        kappa = np.full(n, damping)
+        if damping and start > 0:
+            t = np.clip((np.sqrt(nx) - start) / (RAMP_WIDTH * start), 0.0, 1.0)
+            kappa = damping * t * t * (3.0 - 2.0 * t)
+        grad0 = grad[-1] if self.params[_TANGENT] else np.zeros(self.dim)
+        u = g[:-1] - g[-1] - Xn @ grad0
+        sig, dsig = _act_array(u, d, self.smooth)
+        V = sig + eps * nx
+        fhat = h[:-1] - h[-1] - kappa[:, None] * Xn
+        grad_v = dsig[:, None] * (grad[:-1] - grad0) + 2.0 * eps * Xn
+        norm2 = np.einsum("ij,ij->i", grad_v, grad_v)
+        viol = np.maximum(np.einsum("ij,ij->i", grad_v, fhat) + alpha * V, 0.0)
+        c = np.divide(viol, norm2, out=np.zeros(n), where=norm2 > 0.0)
+        f = (fhat - c[:, None] * grad_v) * self.scale
+        f[~x.any(axis=1)] = 0.0  # the goal stays an exact equilibrium whatever BLAS rounds
+        return f, fhat * self.scale, V, grad_v / self.scale, c * self.scale**2
 
-        Layer k's pre-activations are [FCNN (F_k) | ICNN u (I_k) | 2u (I_k, smooth ReLU only)]; the
-        first product gives every layer's x-dependent part (and the FCNN's biases, through the
-        column of ones), the later layers add [tanh | z] @ blockdiag(w_k, U) to it. For the
-        smooth ReLU the buffer holds z' = 2σ₁(u), so the weights that read it are halved.
-        """
-        dim = W.shape[1]
-        dup, half = (2, 0.5) if self.smooth else (1, 1.0)
-        fw = [w.shape[0] for w, _ in fc[:-1]]
-        pass_W, pass_b = W[:-1] / width, b[:-1] / width
-        blocks, mixes, stages = [], [], []
-        start = lo = 0
-        for k, (f, i) in enumerate(zip(fw, widths)):
-            w_x = fc[0][0] / scale if k == 0 else np.zeros((f, dim))
-            copies = range(1, dup + 1)
-            rows = np.vstack([w_x, *[m * pass_W[lo : lo + i] for m in copies]])
-            bias = np.concatenate([fc[k][1], *[m * pass_b[lo : lo + i] for m in copies]])
-            blocks.append(np.hstack([rows, bias[:, None]]))
-            if k:
-                mix = np.zeros((fw[k - 1] + widths[k - 1], f + dup * i))
-                mix[: fw[k - 1], :f] = fc[k][0].T
-                mix[fw[k - 1] :, f:] = half * np.hstack([m * U[k - 1].T for m in copies])
-                mixes.append(np.ascontiguousarray(mix))
-            # where this layer sits in the first product, and its FCNN, u and 2u (u for ReLU) parts
-            stages.append((slice(start, start + f + dup * i), f, slice(0, f), slice(f, f + i),
-                           slice(f + (dup - 1) * i, f + dup * i), f + i))
-            start += f + dup * i
-            lo += i
-        # feature-major (one column per state): every layer's slices are contiguous rows
-        first = np.ascontiguousarray(np.vstack(blocks))  # (Σ layers, dim + 1)
-        out = np.zeros((dim + 1, fw[-1] + widths[-1]))
-        out[:dim, : fw[-1]] = fc[-1][0] * scale
-        out[dim, fw[-1] :] = half * U[-1][0]
-        self.U_back = [np.ascontiguousarray(u.T) for u in U[:-1]]
-        self.W_back_T = np.ascontiguousarray(self.W_back.T)
-        template = np.zeros((dim + 1, 2))
-        template[dim] = 1.0
-        return template, first, [None, *(np.ascontiguousarray(m.T) for m in mixes)], stages, out
-
-    # -- shared body ------------------------------------------------------------------------
-    def _act(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.smooth:
-            s = _clip(u, 0.0, 1.0)
-            z = s * 0.5
-            np.subtract(u, z, out=z)
-            z *= s
-            return z, s
-        return np.maximum(u, 0.0), (u > 0.0).astype(float)
-
-    def _augment(self, x: np.ndarray) -> np.ndarray:
-        if len(x) == 1:
-            xa = self.template.copy()
-            xa[0, : self.dim] = x[0]
-            return xa
-        xa = np.empty((len(x) + 1, self.dim + 1))
-        xa[:-1, : self.dim] = x
-        xa[-1, : self.dim] = 0.0
-        xa[:, self.dim] = 1.0
-        return xa
-
-    def _body(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """f̂ (n, dim), g(x) − g(0) in units of d (n,), and ∇g without its last passthrough term."""
-        A = self._augment(x) @ self.first
-        a = np.tanh(A[:, : self.n_fc1])
-        for w, b in self.fc_hidden:
-            a = a @ w
-            a += b
-            np.tanh(a, out=a)
-        h = a @ self.fc_out
-        fhat = h[:-1]
-        fhat -= h[-1]
-        if self.damping and self.start:
-            t = _clip((np.sqrt(np.einsum("ij,ij->i", x, x)) - self.start) / self.ramp_width, 0.0, 1.0)
-            fhat -= (self.damping * t * t * (3.0 - 2.0 * t))[:, None] * x
-        elif self.damping:
-            fhat -= self.damping * x
-
-        z, s = self._act(A[:, self.ic_slices[0]])
-        slopes = [s]
-        for u_t, sl in zip(self.U_T, self.ic_slices[1:]):
-            pre = z @ u_t
-            pre += A[:, sl]
-            z, s = self._act(pre)
-            slopes.append(s)
-        g = z @ self.u_out
-        g += A[:, -1]
-        dg = g[:-1]
-        dg -= g[-1]
-
-        # ∂g/∂(pre-activations), layer by layer backwards; the forward's factor d cancels here
-        delta = slopes[-1][:-1] * self.u_out
-        deltas = [delta]
-        for k in range(len(self.U) - 1, -1, -1):
-            delta = delta @ self.U[k]
-            delta *= slopes[k][:-1]
-            deltas.append(delta)
-        stacked = deltas[0] if len(deltas) == 1 else np.concatenate(deltas[::-1], axis=1)
-        return fhat, dg, stacked @ self.W_back
-
-    def _finish(self, x, fhat, dg, grad):
-        """V, ∇V and the correction coefficient, vectorised."""
-        if self.smooth:
-            ds = _clip(dg, 0.0, 1.0)
-            V = ds * (dg - 0.5 * ds)
-        else:
-            V = np.maximum(dg, 0.0)
-            ds = (dg > 0.0).astype(float)
-        V *= self.width
-        V += self.eps * np.einsum("ij,ij->i", x, x)
-        grad += self.w_out
-        grad *= ds[:, None]
-        grad += (2.0 * self.eps) * x
-        viol = np.einsum("ij,ij->i", grad, fhat)
-        viol += self.alpha * V
-        np.maximum(viol, 0.0, out=viol)
-        norm2 = np.einsum("ij,ij->i", grad, grad)
-        # ∇V vanishes only at the goal, where f̂ = 0 as well: no correction there, and no 0/0
-        coef = np.divide(viol, norm2, out=np.zeros_like(viol), where=norm2 > 0.0)
-        return V, grad, coef
-
-    # -- queries ----------------------------------------------------------------------------
     def predict(self, x: np.ndarray) -> np.ndarray:
-        if len(x) == 1 and self.fused is not None:
-            return self._one(x)
-        fhat, dg, grad = self._body(x)
-        if len(x) == 1:
-            return self._single(x, fhat, float(dg[0]), grad)
-        _, grad_v, coef = self._finish(x, fhat, dg, grad)
-        grad_v *= coef[:, None]
-        fhat -= grad_v
-        # f(0) = h(0) − h(0) = 0 in exact arithmetic, but BLAS may round the goal's row and a
-        # query row at the goal differently in a batch: the goal stays an exact equilibrium
-        at_goal = ~x.any(axis=1)
-        if at_goal.any():
-            fhat[at_goal] = 0.0
-        return fhat
-
-    def _one(self, x: np.ndarray) -> np.ndarray:
-        """f at one state (1, dim) through the fused matrices; the goal rides along as row 2, as in ``_body``."""
-        xs = x[0].tolist()
-        if not any(xs):
-            return np.zeros_like(x)
-        template, first, mixes, stages, out = self.fused
-        xa = template.copy()
-        xa[: self.dim, :1] = x.T
-        pre = first.dot(xa)
-        smooth = self.smooth
-        slopes = []
-        acts = None
-        for mix, (block, nf, f_sl, u_sl, v_sl, width) in zip(mixes, stages):
-            if mix is None:
-                p = pre[block]
-            else:
-                p = mix.dot(acts)
-                p += pre[block]
-            acts = np.empty((width, 2))
-            np.tanh(p[f_sl], acts[:nf])
-            z = acts[nf:]
-            u = p[u_sl]
-            if smooth:
-                s = _clip(u, 0.0, 1.0)
-                np.subtract(p[v_sl], s, z)
-                z *= s
-            else:
-                np.maximum(u, 0.0, out=z)
-                s = u > 0.0
-            slopes.append(s[:, 0])
-        *h, (g_x, g_0) = out.dot(acts).tolist()
-        # ∂g/∂(pre-activations), backwards, with the unhalved U: the slopes are σ₁' itself
-        delta = slopes[-1] * self.u_out
-        deltas = [delta]
-        for k in range(len(self.U_back) - 1, -1, -1):
-            delta = self.U_back[k].dot(delta)
-            delta *= slopes[k]
-            deltas.append(delta)
-        stacked = deltas[0] if len(deltas) == 1 else np.concatenate(deltas[::-1])
-        grad = self.W_back_T.dot(stacked).tolist()
-        dg = g_x - g_0
-        for xi, wi in zip(xs, self.g_pass):
-            dg += wi * xi
-        if smooth:
-            ds = 0.0 if dg <= 0.0 else (dg if dg < 1.0 else 1.0)
-            sig = ds * (dg - 0.5 * ds)
-        else:
-            ds = 1.0 if dg > 0.0 else 0.0
-            sig = dg * ds
-        nx = 0.0
-        for xi in xs:
-            nx += xi * xi
-        kappa = self.damping
-        if kappa and self.start:
-            t = (math.sqrt(nx) - self.start) / self.ramp_width
-            kappa = 0.0 if t <= 0.0 else (kappa if t >= 1.0 else kappa * t * t * (3.0 - 2.0 * t))
-        eps2 = 2.0 * self.eps
-        dot = norm2 = 0.0
-        fs, gv = [], []
-        for xi, (hx, h0), gi, wi in zip(xs, h, grad, self.w_out_list):
-            fi = hx - h0 - kappa * xi
-            gi = ds * (gi + wi) + eps2 * xi
-            fs.append(fi)
-            gv.append(gi)
-            dot += gi * fi
-            norm2 += gi * gi
-        viol = dot + self.alpha * (self.width * sig + self.eps * nx)
-        if viol > 0.0 and norm2 > 0.0:
-            c = viol / norm2
-            fs = [fi - c * gi for fi, gi in zip(fs, gv)]
-        return np.array([fs])
-
-    def _single(self, x, fhat, dg, grad) -> np.ndarray:
-        """The scalar tail of ``_finish`` and the projection for one state, on Python floats."""
-        if self.smooth:
-            ds = 0.0 if dg <= 0.0 else (dg if dg < 1.0 else 1.0)
-            sig = ds * (dg - 0.5 * ds)
-        else:
-            ds = 1.0 if dg > 0.0 else 0.0
-            sig = dg * ds
-        xs = x[0].tolist()
-        if not any(xs):
-            return np.zeros_like(x)
-        fs = fhat[0].tolist()
-        eps2 = 2.0 * self.eps
-        nx = dot = norm2 = 0.0
-        gv = []
-        for xi, fi, gi, wi in zip(xs, fs, grad[0].tolist(), self.w_out_list):
-            gi = ds * (gi + wi) + eps2 * xi
-            gv.append(gi)
-            nx += xi * xi
-            dot += gi * fi
-            norm2 += gi * gi
-        viol = dot + self.alpha * (self.width * sig + self.eps * nx)
-        if viol > 0.0 and norm2 > 0.0:
-            c = viol / norm2
-            return np.array([[fi - c * gi for fi, gi in zip(fs, gv)]])
-        return fhat
+        return self._run(x)[0]
 
     def parts(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """f̂, V, ∇V, the correction coefficient and f at the rows of x (physical units)."""
-        fhat, dg, grad = self._body(x)
-        V, grad_v, coef = self._finish(x, fhat, dg, grad)
-        return {"nominal": fhat, "V": V, "grad_V": grad_v, "coef": coef, "f": fhat - coef[:, None] * grad_v}
+        f, fhat, V, grad_v, coef = self._run(x)
+        return {"nominal": fhat, "V": V, "grad_V": grad_v, "coef": coef, "f": f}
 
     def lyapunov(self, x: np.ndarray) -> np.ndarray:
         return self.parts(x)["V"]

@@ -4,11 +4,13 @@ A nominal FCNN f̂ and a Lyapunov function V built on an input-convex network g 
 jointly, end to end through the closed-form projection
 
     f(x) = f̂(x) − ∇V(x) · ReLU(∇V(x)ᵀ f̂(x) + α V(x)) / ‖∇V(x)‖²,
-    V(x) = σ(g(x) − g(0)) + ε ‖x‖²,
+    V(x) = σ(g(x) − g(0) − ∇g(0)ᵀx) + ε ‖x‖²,
 
 so that V̇ = ∇Vᵀf ≤ −αV everywhere and every fitted model converges exponentially to the goal.
 Unlike the public reference code, g(0) is evaluated with the current weights on every call
-(a stale g(0) makes V(0) ≠ 0) and f̂(x) = h(x) − h(0), so the goal is an exact equilibrium.
+(a stale g(0) makes V(0) ≠ 0) and f̂(x) = h(x) − h(0), so the goal is an exact equilibrium; and g
+is anchored at the goal by its tangent plane, not only its value, so V has no flat region
+around the goal (``anchor``).
 """
 
 from __future__ import annotations
@@ -17,7 +19,10 @@ import numpy as np
 
 from dsbench.learner import Learner
 
-from dsbench_il2s.inference import QueryPath
+from dsbench_il2s.inference import ANCHORS, QueryPath
+
+#: epochs each anchor trains before ``anchor="auto"`` keeps the one with the lower loss
+SELECT_EPOCHS = 300
 
 
 class IL2S(Learner):
@@ -35,6 +40,11 @@ class IL2S(Learner):
     fcnn_widths   hidden widths of the nominal FCNN (tanh)
     icnn_widths   hidden widths of the ICNN g
     activation    "smooth_relu" (C¹, the method) or "relu" (the paper's ablation: V not C¹)
+    anchor        how g is anchored at the goal: "tangent" (g(x) − g(0) − ∇g(0)ᵀx, minimum at the
+                  goal), "value" (g(x) − g(0), the paper's; see ``networks.StableDynamics``), or
+                  "auto": train both from the same start for SELECT_EPOCHS epochs and continue the
+                  one with the lower training loss (each fails on some LASA shapes; ``anchor_`` says
+                  which was kept)
     epochs        passes over the (subsampled) demo points
     lr            Adam learning rate at the start; decays by cosine to lr / 100
     batch_size    demo points per Adam step
@@ -56,6 +66,7 @@ class IL2S(Learner):
         fcnn_widths: tuple[int, ...] = (64, 64),
         icnn_widths: tuple[int, ...] = (32, 32),
         activation: str = "smooth_relu",
+        anchor: str = "auto",
         epochs: int = 1200,
         lr: float = 3e-3,
         batch_size: int = 256,
@@ -70,6 +81,7 @@ class IL2S(Learner):
         self.fcnn_widths = fcnn_widths
         self.icnn_widths = icnn_widths
         self.activation = activation
+        self.anchor = anchor
         self.epochs = epochs
         self.lr = lr
         self.batch_size = batch_size
@@ -83,6 +95,8 @@ class IL2S(Learner):
 
         from dsbench_il2s.networks import StableDynamics
 
+        if self.anchor not in (*ANCHORS, "auto"):
+            raise ValueError(f"anchor must be one of {(*ANCHORS, 'auto')}, got {self.anchor!r}")
         x, xd = _training_points(demos, int(self.subsample))
         # one scale for all axes: a uniform scaling keeps the geometry of V and of the projection
         scale = max(float(np.abs(x).max()), 1e-12)
@@ -95,46 +109,40 @@ class IL2S(Learner):
         # flushing them to zero made Angle's fit 2.8x faster (and stays deterministic)
         torch.set_flush_denormal(True)
         try:
-            gen = torch.Generator().manual_seed(int(self.seed))
-            torch.manual_seed(int(self.seed))
-            model = StableDynamics(
-                x.shape[1], _ints(self.fcnn_widths), _ints(self.icnn_widths),
-                alpha=float(self.alpha), eps=float(self.eps), d=float(self.d), kind=self.activation,
-                damping=float(self.damping), damping_start=start,
-            ).double()
             X = torch.from_numpy(x / scale)
             Y = torch.from_numpy(xd / scale)
             # a loss of order one whatever the data's speed, so one learning rate fits all sets
             weight = 1.0 / float((Y * Y).sum(1).mean().clamp_min(1e-24))
-            n = len(X)
-            batch = min(int(self.batch_size), n)
-            per_epoch = -(-n // batch)
-            steps = max(1, int(self.epochs) * per_epoch)
-            opt = torch.optim.Adam(model.parameters(), lr=float(self.lr))
-            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps, eta_min=float(self.lr) / 100)
-            history = np.empty(int(self.epochs))
-            bar = tqdm(range(int(self.epochs)), desc="il2s fit", leave=False, disable=None)
-            for epoch in bar:
-                order = torch.randperm(n, generator=gen)
-                total = 0.0
-                for k in range(per_epoch):
-                    idx = order[k * batch : (k + 1) * batch]
-                    err = model(X[idx]) - Y[idx]
-                    loss = weight * (err * err).sum(1).mean()
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
-                    sched.step()
-                    model.icnn.project()
-                    total += loss.detach().item() * len(idx)
-                history[epoch] = total / n
-                bar.set_postfix(loss=f"{history[epoch]:.4g}", refresh=False)
+            epochs = int(self.epochs)
+
+            def training(anchor: str) -> _Training:
+                torch.manual_seed(int(self.seed))  # the same initial weights for every anchor
+                model = StableDynamics(
+                    x.shape[1], _ints(self.fcnn_widths), _ints(self.icnn_widths),
+                    alpha=float(self.alpha), eps=float(self.eps), d=float(self.d), kind=self.activation,
+                    damping=float(self.damping), damping_start=start, anchor=anchor,
+                ).double()
+                return _Training(model, X, Y, weight, self)
+
+            runs = [training(a) for a in (ANCHORS if self.anchor == "auto" else (self.anchor,))]
+            trial = min(SELECT_EPOCHS, epochs)
+            bar = tqdm(total=epochs + (len(runs) - 1) * trial, desc="il2s fit", leave=False, disable=None)
+            if len(runs) > 1:
+                # the same start and mini-batches for each anchor; the lower training loss goes on
+                for run in runs:
+                    run.train(trial, bar)
+                run = min(runs, key=lambda r: r.recent_loss())
+            else:
+                run = runs[0]
+            run.train(epochs - run.done, bar)
             bar.close()
+            model, history = run.model, run.history
         finally:
             torch.set_num_threads(threads)
             torch.set_flush_denormal(False)  # torch's default; it has no getter to restore a caller's choice
         self.loss_history_ = history
-        self._set_state({**_export(model, scale), "damping_start": np.array(start)})
+        self._set_state({**_export(model, scale), "damping_start": np.array(start),
+                         "anchor_tangent": np.array(model.anchor == "tangent")})
         self.dim_ = x.shape[1]
         return self
 
@@ -180,9 +188,57 @@ class IL2S(Learner):
 
     def _set_state(self, state: dict[str, np.ndarray]) -> None:
         self._state = state
+        #: the anchor the model was trained with ("auto" picks one during fit)
+        self.anchor_ = "tangent" if bool(state.get("anchor_tangent", False)) else "value"  # files before 0.3: value
         self._one_shape = (1, np.asarray(state["icnn_W"]).shape[1])
         self._path = QueryPath(state, alpha=self.alpha, eps=self.eps, d=self.d, kind=self.activation,
-                               damping=self.damping)
+                               damping=self.damping, anchor=self.anchor_)
+
+
+class _Training:
+    """One model under Adam with a cosine learning-rate decay over the full ``epochs``, resumable."""
+
+    def __init__(self, model, X, Y, weight: float, params: "IL2S"):
+        import torch
+
+        self.model = model
+        self.X, self.Y, self.weight = X, Y, weight
+        self.gen = torch.Generator().manual_seed(int(params.seed))
+        n = len(X)
+        self.batch = min(int(params.batch_size), n)
+        self.per_epoch = -(-n // self.batch)
+        steps = max(1, int(params.epochs) * self.per_epoch)
+        self.opt = torch.optim.Adam(model.parameters(), lr=float(params.lr))
+        self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=steps, eta_min=float(params.lr) / 100)
+        self.history = np.empty(int(params.epochs))
+        self.done = 0
+
+    def train(self, epochs: int, bar) -> None:
+        import torch
+
+        X, Y, n, batch, model = self.X, self.Y, len(self.X), self.batch, self.model
+        for _ in range(epochs):
+            order = torch.randperm(n, generator=self.gen)
+            total = 0.0
+            for k in range(self.per_epoch):
+                idx = order[k * batch : (k + 1) * batch]
+                err = model(X[idx]) - Y[idx]
+                loss = self.weight * (err * err).sum(1).mean()
+                self.opt.zero_grad(set_to_none=True)
+                loss.backward()
+                self.opt.step()
+                self.sched.step()
+                model.icnn.project()
+                total += loss.detach().item() * len(idx)
+            self.history[self.done] = total / n
+            bar.update()
+            bar.set_postfix(anchor=model.anchor, loss=f"{self.history[self.done]:.4g}", refresh=False)
+            self.done += 1
+
+    def recent_loss(self) -> float:
+        """Mean training loss over the last tenth of the epochs so far (mini-batch noise averaged out)."""
+        k = max(1, self.done // 10)
+        return float(self.history[self.done - k : self.done].mean())
 
 
 def _ints(widths) -> tuple[int, ...]:

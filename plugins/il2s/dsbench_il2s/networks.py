@@ -1,7 +1,7 @@
 """The torch modules IL2S trains: nominal FCNN, ICNN Lyapunov function, and their projection.
 
 Everything works in the learner's normalised coordinates (states divided by a length scale,
-time kept in the data's unit). The ICNN gradient is written out by hand, as in the numpy query
+time kept in the data's unit). The ICNN gradient is written out by hand, as in the compiled query
 path (``inference.py``), so training differentiates one explicit graph instead of a
 double-backward through autograd, and the two paths compute the same expression.
 """
@@ -13,7 +13,7 @@ import math
 import torch
 from torch import nn
 
-from dsbench_il2s.inference import RAMP_WIDTH
+from dsbench_il2s.inference import ANCHORS, RAMP_WIDTH
 
 ACTIVATIONS = ("smooth_relu", "relu")
 
@@ -124,23 +124,39 @@ class ICNN(nn.Module):
 
 
 class StableDynamics(nn.Module):
-    """f = f̂ − ∇V · ReLU(∇Vᵀf̂ + αV) / ‖∇V‖² with V(x) = σ(g(x) − g(0)) + ε‖x‖²."""
+    """f = f̂ − ∇V · ReLU(∇Vᵀf̂ + αV) / ‖∇V‖² with V(x) = σ(g₀(x)) + ε‖x‖².
+
+    g₀ is the ICNN anchored at the goal. ``anchor="value"`` is the paper's g₀ = g(x) − g(0): where
+    g dips below g(0) (a convex region around the goal that training does not control), σ(g₀) = 0
+    and V degenerates to ε‖x‖², so the projection forces the distance to the goal down at rate α
+    and a demo that first moves away from the goal (LASA's Angle) cannot be followed; no
+    gradient reaches g there to undo it. ``"tangent"`` (the default) also subtracts the tangent
+    plane, g₀ = g(x) − g(0) − ∇g(0)ᵀx: still convex and of the ICNN's form (the linear term
+    joins the output passthrough), now with its minimum 0 at the goal, so σ(g₀) > 0 wherever
+    g₀ ≥ d is reached and the flat region is gone.
+    """
 
     def __init__(self, dim: int, fcnn_widths, icnn_widths, *, alpha: float, eps: float, d: float, kind: str,
-                 damping: float = 0.0, damping_start: float = 0.0):
+                 damping: float = 0.0, damping_start: float = 0.0, anchor: str = "tangent"):
         super().__init__()
         activation(torch.zeros(1), kind, d)  # fail early on an unknown activation
+        if anchor not in ANCHORS:
+            raise ValueError(f"anchor must be one of {ANCHORS}, got {anchor!r}")
         self.nominal = Nominal(dim, tuple(fcnn_widths), damping, damping_start)
         self.icnn = ICNN(dim, tuple(icnn_widths))
-        self.alpha, self.eps, self.d, self.kind = alpha, eps, d, kind
+        self.alpha, self.eps, self.d, self.kind, self.anchor = alpha, eps, d, kind, anchor
 
     def lyapunov(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """V and ∇V at the rows of x; g(0) is evaluated with the current weights on every call."""
+        """V and ∇V at the rows of x; g(0) and ∇g(0) are evaluated with the current weights on every call."""
         xa = torch.cat([x, x.new_zeros(1, x.shape[1])])
         g, grad_g = self.icnn(xa, self.kind, self.d)
-        s, ds = activation(g[:-1] - g[-1], self.kind, self.d)
+        g0, grad_g0 = g[:-1] - g[-1], grad_g[:-1]
+        if self.anchor == "tangent":
+            g0 = g0 - x @ grad_g[-1]
+            grad_g0 = grad_g0 - grad_g[-1]
+        s, ds = activation(g0, self.kind, self.d)
         V = s + self.eps * (x * x).sum(1)
-        return V, ds[:, None] * grad_g[:-1] + 2.0 * self.eps * x
+        return V, ds[:, None] * grad_g0 + 2.0 * self.eps * x
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         xa = torch.cat([x, x.new_zeros(1, x.shape[1])])

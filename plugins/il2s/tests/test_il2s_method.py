@@ -122,9 +122,12 @@ def test_decrease_condition_holds_over_three_times_the_demo_box(trained, gshape)
     np.testing.assert_allclose(trained.nominal(x) - term, trained.predict(x), rtol=1e-10, atol=1e-10)
 
 
-def test_numpy_query_path_matches_an_autograd_reimplementation(trained, gshape):
-    s = {k: torch.from_numpy(np.asarray(v, dtype=float)) for k, v in trained.state_dict().items()}
-    scale, a = float(s["scale"]), trained
+@pytest.mark.parametrize("variant", ["trained", dict(anchor="value"), dict(anchor="tangent"),
+                                     dict(activation="relu", damping=0.5, damping_radius=0.5)])
+def test_compiled_query_path_matches_an_autograd_reimplementation(trained, gshape, variant):
+    a = trained if variant == "trained" else IL2S(epochs=3, subsample=20, **variant).fit(gshape)
+    s = {k: torch.from_numpy(np.asarray(v, dtype=float)) for k, v in a.state_dict().items()}
+    scale = float(s["scale"])
     x = torch.from_numpy(sample_box(gshape, 300, seed=9) / scale).requires_grad_(True)
 
     def h(x):
@@ -135,7 +138,7 @@ def test_numpy_query_path_matches_an_autograd_reimplementation(trained, gshape):
         return x
 
     def g(x):
-        sp = lambda z: activation(z, "smooth_relu", a.d)[0]
+        sp = lambda z: activation(z, a.activation, a.d)[0]
         widths = [int(w) for w in s["icnn_widths"]]
         Ws, bs = torch.split(s["icnn_W"], [*widths, 1]), torch.split(s["icnn_b"], [*widths, 1])
         z = sp(x @ Ws[0].T + bs[0])
@@ -143,8 +146,12 @@ def test_numpy_query_path_matches_an_autograd_reimplementation(trained, gshape):
             z = sp(z @ s[f"icnn_U{i - 1}"].T + x @ Ws[i].T + bs[i])
         return (z @ s[f"icnn_U{len(widths) - 1}"].T + x @ Ws[-1].T + bs[-1])[:, 0]
 
-    zero = torch.zeros(1, 2, dtype=torch.float64)
-    V = activation(g(x) - g(zero), "smooth_relu", a.d)[0] + a.eps * (x * x).sum(1)
+    zero = torch.zeros(1, 2, dtype=torch.float64, requires_grad=True)
+    g0 = g(x) - g(zero)
+    if a.anchor_ == "tangent":  # minus the tangent plane at the goal
+        (grad_zero,) = torch.autograd.grad(g(zero).sum(), zero, create_graph=True)
+        g0 = g0 - x @ grad_zero[0]
+    V = activation(g0, a.activation, a.d)[0] + a.eps * (x * x).sum(1)
     (grad_v,) = torch.autograd.grad(V.sum(), x)
     r = (x * x).sum(1).sqrt().detach()
     t = ((r - s["damping_start"]) / (0.25 * s["damping_start"])).clamp(0, 1) if s["damping_start"] > 0 else 1 + 0 * r
@@ -152,8 +159,9 @@ def test_numpy_query_path_matches_an_autograd_reimplementation(trained, gshape):
     coef = torch.relu((grad_v * fhat).sum(1) + a.alpha * V) / (grad_v * grad_v).sum(1)
     f = (fhat - coef[:, None] * grad_v).detach().numpy() * scale
     xs = x.detach().numpy() * scale
-    np.testing.assert_allclose(trained.predict(xs), f, rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(trained.lyapunov(xs), V.detach().numpy(), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(a.predict(xs), f, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(a.lyapunov(xs), V.detach().numpy(), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(a.lyapunov_gradient(xs), grad_v.numpy() / scale, rtol=1e-9, atol=1e-12)
 
 
 def test_training_reduces_the_loss_and_keeps_its_history(trained):
@@ -181,15 +189,14 @@ def test_unknown_activation_is_refused(gshape):
 
 
 @pytest.mark.parametrize("params", [
-    dict(),  # the fused layer-by-layer path
+    dict(),
     dict(activation="relu"),
     dict(fcnn_widths=(16, 16, 16), icnn_widths=(8, 8, 8)),
-    dict(fcnn_widths=(16, 16), icnn_widths=(8,)),  # unequal depths: the unfused path
+    dict(fcnn_widths=(16, 16), icnn_widths=(8,)),  # unequal depths
     dict(damping=1.0, damping_radius=1.0),
 ])
 def test_single_state_path_matches_the_batch_path(gshape, params):
     model = IL2S(epochs=2, subsample=20, **params).fit(gshape)
-    assert (model._path.fused is not None) == (len(model.fcnn_widths) == len(model.icnn_widths))
     x = sample_box(gshape, 200, scale=2.0, seed=10)
     one = np.concatenate([model.predict(row[None]) for row in x])
     np.testing.assert_allclose(one, model.predict(x), rtol=1e-10, atol=1e-12 * np.abs(x).max())
@@ -221,3 +228,20 @@ def test_far_field_pull_acts_only_outside_the_damping_radius(gshape):
     ramp = ~inside & ~outside
     share = np.einsum("ij,ij->i", pull[ramp], x[ramp]) / (0.7 * radius[ramp] ** 2)
     assert np.all((share > 0) & (share < 1)) and np.all(np.diff(share[np.argsort(radius[ramp])]) >= -1e-12)
+
+
+def test_auto_anchor_continues_the_better_trial_exactly(gshape, monkeypatch):
+    import dsbench_il2s.learner as module
+
+    monkeypatch.setattr(module, "SELECT_EPOCHS", 8)
+    common = dict(epochs=20, subsample=20, seed=3)
+    auto = IL2S(anchor="auto", **common).fit(gshape)
+    fixed = {a: IL2S(anchor=a, **common).fit(gshape) for a in ("tangent", "value")}
+    kept, other = fixed[auto.anchor_], fixed["value" if auto.anchor_ == "tangent" else "tangent"]
+    # the kept anchor's trial had the lower loss over its last epochs, and training went on from it unchanged
+    assert kept.loss_history_[7] <= other.loss_history_[7]
+    np.testing.assert_array_equal(auto.loss_history_, kept.loss_history_)
+    x = sample_box(gshape, 100, seed=12)
+    np.testing.assert_array_equal(auto.predict(x), kept.predict(x))
+    with pytest.raises(ValueError, match="anchor"):
+        IL2S(anchor="median", epochs=1).fit(gshape)
