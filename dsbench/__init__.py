@@ -1,6 +1,6 @@
 """dsbench: compare learned, provably stable dynamical-system motion policies."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from dsbench.data import Demo, DemoSet  # noqa: E402
 from dsbench.errors import DsbenchError  # noqa: E402

@@ -5,6 +5,8 @@ import json
 import numpy as np
 import pytest
 
+import dsbench
+
 
 def one_error_line(res, *needles):
     assert res.returncode == 2, (res.stdout, res.stderr)
@@ -87,7 +89,7 @@ def test_bench_json_reports_the_baseline(cli, toy_dataset):
 def test_plugins_command_lists_builtins(cli):
     res = cli("plugins")
     assert res.returncode == 0
-    assert "dsbench.builtin.learners 0.1.0 (built-in" in res.stdout and "learners: linear" in res.stdout
+    assert f"dsbench.builtin.learners {dsbench.__version__} (built-in" in res.stdout and "learners: linear" in res.stdout
 
 
 def test_run_on_bad_data_stops_before_any_job(cli, tmp_path):

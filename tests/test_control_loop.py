@@ -264,3 +264,19 @@ def test_kinematic_guard_stops_before_a_joint_limit_and_only_when_heading_into_a
     cycle.qd[4] = 2.0  # joint 4 at 5.0 rad would pass 5.8 within 0.5 s
     with pytest.raises(SafetyStop, match="joint 4"):
         guard(cycle, command)
+
+
+def test_kinematic_guard_lets_a_run_that_starts_near_a_singularity_sink_only_a_little():
+    from dsbench.control import KinematicGuard
+    from dsbench.control.loop import Cycle
+
+    guard = KinematicGuard(lambda q: np.diag([q[0], 1, 1, 1, 1, 1]), min_manipulability=0.1, joint_limit=6.0,
+                           joint_margin=0.2, lookahead=0.5)
+    start = Cycle(q=np.array([0.05, 0, 0, 0, 0, 0]), qd=np.zeros(6))
+    guard.reset(None, start)
+    assert guard.floor == pytest.approx(0.025)
+    start.qd[0] = -0.04  # heading to 0.03: allowed
+    guard(start, np.zeros(6))
+    start.qd[0] = -0.06  # heading to 0.02: stopped
+    with pytest.raises(SafetyStop, match="singularity"):
+        guard(start, np.zeros(6))

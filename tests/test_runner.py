@@ -1,5 +1,6 @@
 """`dsbench run`: failed rows, timeouts, caching, and resume after SIGKILL with nothing lost or doubled."""
 
+import json
 import os
 import signal
 import subprocess
@@ -10,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+import dsbench
 from dsbench.results import ResultsStore
 
 from throwaway import make_package
@@ -38,7 +40,7 @@ def test_third_party_learner_is_scored_and_failures_become_rows(cli, env, tmp_pa
     assert df.loc["decay", "dtw"] > 0 and np.isfinite(df.loc["decay", "rmse"])
     assert df.loc["boom", "status"] == "failed" and "boom goes the learner" in df.loc["boom", "error"]
     assert df.loc["sleepy", "status"] == "failed" and "timeout" in df.loc["sleepy", "error"]
-    assert df.loc["decay", "versions"] == '{"dsbench": "0.1.0", "throwaway": "0.3.1"}'
+    assert df.loc["decay", "versions"] == json.dumps({"dsbench": dsbench.__version__, "throwaway": "0.3.1"})
     for col in ("git", "machine", "date", "params", "seed", "model"):
         assert col in df.columns
     # the model file the row points to is content-hashed and loads

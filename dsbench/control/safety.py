@@ -71,6 +71,10 @@ class AccelerationLimit(SafetyHook):
         return self.previous.copy()
 
 
+#: a run that starts near a singularity may sink to this fraction of its start's manipulability
+START_SLACK = 0.5
+
+
 class KinematicGuard(SafetyHook):
     """Stop before a joint reaches its end of travel, or before the arm moves deeper into a singularity.
 
@@ -80,8 +84,9 @@ class KinematicGuard(SafetyHook):
     controller that damps them no longer moves the TCP as commanded and the arm can lurch (in
     PyBullet as on a real UR, which then faults). A DS is stable, not confined: far from its
     demonstrations it may sweep the TCP on a detour into such a pose. Leaving a singular pose
-    is allowed (a start may lie close to one); heading further in ends the run, which then
-    fails cleanly instead of violating a limit. ``jacobian(q)`` returns the (6, 6) TCP Jacobian.
+    is allowed; a run that starts close to one (manipulability m₀ under the threshold) may sink
+    to 0.5 m₀ before it is stopped. Heading further in ends the run, which then fails cleanly
+    instead of violating a limit. ``jacobian(q)`` returns the (6, 6) TCP Jacobian.
     """
 
     def __init__(self, jacobian, *, min_manipulability: float, joint_limit: float, joint_margin: float,
@@ -91,6 +96,10 @@ class KinematicGuard(SafetyHook):
         self.joint_limit = float(joint_limit)
         self.joint_margin = float(joint_margin)
         self.lookahead = float(lookahead)
+        self.floor = self.min_manipulability
+
+    def reset(self, robot, cycle) -> None:
+        self.floor = min(self.min_manipulability, START_SLACK * self.manipulability(cycle.q))
 
     def manipulability(self, q: np.ndarray) -> float:
         jac = self.jacobian(q)
@@ -103,9 +112,9 @@ class KinematicGuard(SafetyHook):
             raise SafetyStop(f"joint {worst} heading to {ahead[worst]:.3f} rad, within {self.joint_margin} rad of "
                              f"its limit ±{self.joint_limit:.3f}")
         m_ahead = self.manipulability(ahead)
-        if m_ahead < self.min_manipulability:
+        if m_ahead < self.floor:
             m_now = self.manipulability(cycle.q)
-            if m_ahead < m_now - 1e-6:  # falling, not just rounding at rest
+            if m_ahead < m_now:
                 raise SafetyStop(f"heading into a singularity: manipulability {m_now:.4f} falling to {m_ahead:.4f} "
-                                 f"(< {self.min_manipulability}) at q = {np.round(cycle.q, 3).tolist()}")
+                                 f"(< {self.floor:.4f}) at q = {np.round(cycle.q, 3).tolist()}")
         return command
