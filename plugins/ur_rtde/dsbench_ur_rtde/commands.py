@@ -48,6 +48,9 @@ def add_commands(cli) -> None:
     p.add_argument("--angular-acceleration", type=float, default=1.0, help="rad/s^2 (default 1.0)")
     p.add_argument("--stale-timeout", type=float, default=0.1, help="s without a target sample before holding "
                                                                     "(default 0.1)")
+    p.add_argument("--tcp-offset", type=float, default=0.14,
+                   help="m from the flange to the TCP along tool z, as set on the controller: the kinematic guard's "
+                        "Jacobian uses it (default 0.14, the sim's gripper)")
     p.add_argument("--max-overruns", type=int, default=None,
                    help="control periods over budget in a row that stop the run (default 5 on rtde; 0: count only, "
                         "the sim default since it does not run in real time)")
@@ -112,7 +115,7 @@ def _envelope(args, box):
     overruns = args.max_overruns if args.max_overruns is not None else (5 if args.backend == "rtde" else 0)
     return Envelope(workspace=box, speed=args.speed, angular_speed=args.angular_speed, acceleration=args.acceleration,
                     angular_acceleration=args.angular_acceleration, stale_timeout=args.stale_timeout,
-                    max_overruns=overruns)
+                    max_overruns=overruns, tcp_offset=args.tcp_offset)
 
 
 def _source(spec: str):

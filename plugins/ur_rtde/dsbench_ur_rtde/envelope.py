@@ -18,6 +18,9 @@ instead of its defaults, in this order (each is a ``hook(cycle, command) -> comm
    limit: the TCP can always brake before the face with the acceleration it is allowed.
 5. :class:`RateLimit` - the command moves at most ``acceleration * period`` per cycle from the
    previous one (starting from the measured twist), so holds and clips decelerate smoothly.
+6. :class:`dsbench.control.KinematicGuard` (from :func:`dsbench.ur5e.model.kinematic_guard`, with
+   the envelope's ``tcp_offset``) - the measured joints, extrapolated 0.2 s: a joint within
+   0.2 rad of its end of travel, or the arm heading deeper into a singularity (stop).
 
 "Stop" raises :class:`dsbench.control.SafetyStop`: the loop sends no further command and calls
 ``robot.stop()`` in the same cycle. :class:`GuardedRobot` wraps the backend the loop talks to:
@@ -38,6 +41,7 @@ import numpy as np
 from dsbench.control.safety import SafetyHook, SafetyStop
 from dsbench.errors import DsbenchError
 from dsbench.robot.base import Robot, SafetyStatus
+from dsbench.ur5e.model import DEFAULT_TCP_OFFSET, kinematic_guard
 
 #: the box of the PyBullet scenes (their goals and documented starts with 10 cm to spare), base frame, m
 SIM_WORKSPACE = ((-0.80, -0.45, -0.10), (-0.20, 0.20, 0.60))
@@ -93,6 +97,7 @@ class Envelope:
     cycle_budget: float | None = None  # s of compute per cycle (None: the robot's period)
     max_overruns: int = 5  # consecutive overruns that stop the run (0: count only)
     stop_acceleration: float = 2.0  # m/s^2 of the final speedStop
+    tcp_offset: float = DEFAULT_TCP_OFFSET  # m from the flange along tool z: the TCP set on the controller
 
     def __post_init__(self):
         positive = ("speed", "angular_speed", "acceleration", "angular_acceleration", "stale_timeout", "max_jump",
@@ -101,12 +106,14 @@ class Envelope:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise DsbenchError(f"envelope {name} must be a positive number, got {value!r}")
+        if not (isinstance(self.tcp_offset, (int, float)) and math.isfinite(self.tcp_offset) and self.tcp_offset >= 0):
+            raise DsbenchError(f"envelope tcp_offset must be a finite distance >= 0 (m), got {self.tcp_offset!r}")
         if self.margin < 0 or self.resume_samples < 1 or self.confirm_samples < 2 or self.max_overruns < 0:
             raise DsbenchError("envelope margin >= 0, resume_samples >= 1, confirm_samples >= 2 and max_overruns >= 0")
 
     def hooks(self, period: float, health: "TargetHealth", events: "EventSink") -> list:
         return [StateGuard(self, events), TargetGuardHook(health, events), CommandGuard(self, events),
-                WorkspaceBrake(self), RateLimit(self, period)]
+                WorkspaceBrake(self), RateLimit(self, period), kinematic_guard(self.tcp_offset)]
 
 
 class EventSink:

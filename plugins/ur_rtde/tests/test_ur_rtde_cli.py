@@ -16,7 +16,7 @@ from dsbench.errors import DsbenchError
 from dsbench.pose import PosePolicy
 from dsbench.results import ResultsStore
 from dsbench.robot import rotations
-from dsbench_ur_rtde.envelope import Envelope
+from dsbench_ur_rtde.envelope import Box, Envelope
 from dsbench_ur_rtde.selection import pick_best, results_folder
 from dsbench_ur_rtde.session import run_session
 from dsbench_ur_rtde.targets import GuardedTarget, UDPTarget, packet
@@ -176,3 +176,26 @@ def test_goal_beyond_the_box_is_braked_at_its_face():
     rows = report.runlog.data[: report.cycles]
     check_envelope(report, rows, arm.calls, env, arm.period)
     assert rows[:, 15].min() >= env.workspace.lo[2]
+
+
+class Outward:
+    """Not a DS: a constant velocity away from the goal, as a policy gone wrong far from its data."""
+
+    dim_ = 3
+    certified = False
+
+    def predict(self, x):
+        return np.tile([0.0, -0.3, 0.0], (len(x), 1))
+
+
+def test_the_envelope_stops_a_run_heading_into_a_singularity():
+    from dsbench_ur_rtde.commands import _sim_setup
+
+    robot, source = _sim_setup(Namespace(gui=False, target="sim:docking", sim_start=0, seed=3, sim_noise=0.0,
+                                         sim_dropout=0.0))
+    # a box large enough that the singularity comes first
+    env = Envelope(max_overruns=0, speed=0.3, workspace=Box((-2.0, -2.0, -2.0), (2.0, 2.0, 2.0)))
+    with robot:
+        report = run_session(robot, PosePolicy(Outward()), source, env, duration=10.0, learner=None, say=lambda s: None)
+    assert report.outcome.startswith("safety_stop: heading into a singularity"), report.line()
+    assert report.status != 0 and report.cycles < 10.0 / robot.period
