@@ -14,7 +14,7 @@ from dsbench.runner import _row, make_jobs
 
 pytest.importorskip("dsbench_il2s")
 
-TINY = {"il2s": {"epochs": 2, "subsample": 25}}
+TINY = {"il2s": {"epochs": 2, "subsample": 25, "candidates": 1, "checkpoints": 1}}
 
 
 def counts(fig):

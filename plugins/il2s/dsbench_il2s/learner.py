@@ -11,6 +11,12 @@ Unlike the public reference code, g(0) is evaluated with the current weights on 
 (a stale g(0) makes V(0) ≠ 0) and f̂(x) = h(x) − h(0), so the goal is an exact equilibrium; and g
 is anchored at the goal by its tangent plane, not only its value, so V has no flat region
 around the goal (``anchor``).
+
+Training these networks is chaotic: a change in the last bit of one product (another
+initialisation, another batch size of the batched products) moves a shape's DTW by tens of
+percent. So a fit trains several candidates side by side (``candidates``, both anchors each)
+and keeps the one, at the checkpoint, whose rollouts from the demo starts stay closest to the
+demos (``_reproduction_error``), instead of trusting one draw.
 """
 
 from __future__ import annotations
@@ -21,8 +27,14 @@ from dsbench.learner import Learner
 
 from dsbench_il2s.inference import ANCHORS, QueryPath
 
-#: epochs each anchor trains before ``anchor="auto"`` keeps the one with the lower loss
-SELECT_EPOCHS = 300
+#: training runs in single precision: these small networks train as well, and the batched products
+#: of several candidates cost half as much (the query path and model files stay float64)
+TRAIN_DTYPE = "float32"
+
+#: the probe starts of ``_returns_home``: how many (at least ``inference.BATCH``, so they take the
+#: vectorised path), from a box how much larger than the demos', drawn with which seed; and how
+#: many of the protocol's time steps one Euler step of the check spans
+PROBES, PROBE_BOX, PROBE_SEED, PROBE_STRIDE = 64, 1.5, 20261213, 4
 
 
 class IL2S(Learner):
@@ -42,9 +54,16 @@ class IL2S(Learner):
     activation    "smooth_relu" (C¹, the method) or "relu" (the paper's ablation: V not C¹)
     anchor        how g is anchored at the goal: "tangent" (g(x) − g(0) − ∇g(0)ᵀx, minimum at the
                   goal), "value" (g(x) − g(0), the paper's; see ``networks.StableDynamics``), or
-                  "auto": train both from the same start for SELECT_EPOCHS epochs and continue the
-                  one with the lower training loss (each fails on some LASA shapes; ``anchor_`` says
+                  "auto": a candidate with each (each fails on some LASA shapes; ``anchor_`` says
                   which was kept)
+    candidates    independently initialised models trained side by side (each with both anchors
+                  under "auto": 2 x candidates models); fit keeps the one whose reproductions of
+                  the demos stray least (``_reproduction_error``; ``selection_`` lists them).
+                  Batched, six models train in about twice the time of one
+    checkpoints   how often every candidate is scored: at this many epochs evenly spaced over the
+                  second half of training; the best candidate at its best checkpoint is kept,
+                  unless its flow strands a start near the demos (``_returns_home``): then the
+                  next best that does not
     epochs        passes over the (subsampled) demo points
     lr            Adam learning rate at the start; decays by cosine to lr / 100
     batch_size    demo points per Adam step
@@ -58,7 +77,7 @@ class IL2S(Learner):
     def __init__(
         self,
         *,
-        alpha: float = 0.5,
+        alpha: float = 0.25,
         eps: float = 0.01,
         d: float = 0.1,
         damping: float = 0.1,
@@ -67,7 +86,9 @@ class IL2S(Learner):
         icnn_widths: tuple[int, ...] = (32, 32),
         activation: str = "smooth_relu",
         anchor: str = "auto",
-        epochs: int = 1200,
+        candidates: int = 3,
+        checkpoints: int = 4,
+        epochs: int = 1000,
         lr: float = 3e-3,
         batch_size: int = 256,
         subsample: int = 4,
@@ -82,6 +103,8 @@ class IL2S(Learner):
         self.icnn_widths = icnn_widths
         self.activation = activation
         self.anchor = anchor
+        self.candidates = candidates
+        self.checkpoints = checkpoints
         self.epochs = epochs
         self.lr = lr
         self.batch_size = batch_size
@@ -97,52 +120,68 @@ class IL2S(Learner):
 
         if self.anchor not in (*ANCHORS, "auto"):
             raise ValueError(f"anchor must be one of {(*ANCHORS, 'auto')}, got {self.anchor!r}")
+        inits = int(self.candidates)
+        if inits < 1:
+            raise ValueError(f"candidates must be a positive integer, got {self.candidates}")
+        epochs = int(self.epochs)
+        marks = _checkpoints(epochs, int(self.checkpoints))
         x, xd = _training_points(demos, int(self.subsample))
         # one scale for all axes: a uniform scaling keeps the geometry of V and of the projection
         scale = max(float(np.abs(x).max()), 1e-12)
         states, _ = demos.stacked()
         start = float(self.damping_radius) * float(np.sqrt((states * states).sum(1)).max()) / scale
+        anchors = ANCHORS if self.anchor == "auto" else (self.anchor,)
+        # copy k: initialisation k // len(anchors), anchor k % len(anchors) (each anchor from the same start)
+        plan = [(i, a) for i in range(inits) for a in anchors]
         threads = torch.get_num_threads()
         # these networks are tiny: one thread is as fast, and the result cannot depend on the core count
         torch.set_num_threads(1)
-        # some shapes drive gradients into subnormal doubles, which the CPU handles ~100x slower:
+        # some shapes drive gradients into subnormal floats, which the CPU handles ~100x slower:
         # flushing them to zero made Angle's fit 2.8x faster (and stays deterministic)
         torch.set_flush_denormal(True)
         try:
-            X = torch.from_numpy(x / scale)
-            Y = torch.from_numpy(xd / scale)
+            X = torch.from_numpy(x / scale).to(getattr(torch, TRAIN_DTYPE))
+            Y = torch.from_numpy(xd / scale).to(getattr(torch, TRAIN_DTYPE))
             # a loss of order one whatever the data's speed, so one learning rate fits all sets
             weight = 1.0 / float((Y * Y).sum(1).mean().clamp_min(1e-24))
-            epochs = int(self.epochs)
-
-            def training(anchor: str) -> _Training:
-                torch.manual_seed(int(self.seed))  # the same initial weights for every anchor
-                model = StableDynamics(
-                    x.shape[1], _ints(self.fcnn_widths), _ints(self.icnn_widths),
-                    alpha=float(self.alpha), eps=float(self.eps), d=float(self.d), kind=self.activation,
-                    damping=float(self.damping), damping_start=start, anchor=anchor,
-                ).double()
-                return _Training(model, X, Y, weight, self)
-
-            runs = [training(a) for a in (ANCHORS if self.anchor == "auto" else (self.anchor,))]
-            trial = min(SELECT_EPOCHS, epochs)
-            bar = tqdm(total=epochs + (len(runs) - 1) * trial, desc="il2s fit", leave=False, disable=None)
-            if len(runs) > 1:
-                # the same start and mini-batches for each anchor; the lower training loss goes on
-                for run in runs:
-                    run.train(trial, bar)
-                run = min(runs, key=lambda r: r.recent_loss())
-            else:
-                run = runs[0]
-            run.train(epochs - run.done, bar)
+            common = dict(alpha=float(self.alpha), eps=float(self.eps), d=float(self.d), kind=self.activation,
+                          damping=float(self.damping), damping_start=start)
+            model = StableDynamics(x.shape[1], _ints(self.fcnn_widths), _ints(self.icnn_widths),
+                                   anchors=tuple(a for _, a in plan), **common).to(getattr(torch, TRAIN_DTYPE))
+            _initialise(model, [i for i, _ in plan], int(self.seed))
+            run = _Training(model, X, Y, weight, self)
+            bar = tqdm(total=epochs, desc=f"il2s fit ({len(plan)} candidates)", leave=False, disable=None)
+            scores, snapshots = [], []
+            for mark in marks:
+                run.train(mark - run.done, bar)
+                # every copy as it is now, scored by how well its rollouts reproduce the demos
+                exported = [{**_export(model, k, scale), "damping_start": np.array(start),
+                             "anchor_tangent": np.array(a == "tangent")} for k, (_, a) in enumerate(plan)]
+                scores.append([_reproduction_error(self._query_path(e), demos) for e in exported])
+                snapshots.append((exported, run.history[:, : run.done].copy()))
             bar.close()
-            model, history = run.model, run.history
         finally:
             torch.set_num_threads(threads)
             torch.set_flush_denormal(False)  # torch's default; it has no getter to restore a caller's choice
+        scores = np.array(scores)
+        # best first; the first that also brings the probe starts home is kept (else the best);
+        # a check costs a 5x-long rollout, so only the best len(plan) are tried
+        order = [np.unravel_index(i, scores.shape) for i in np.argsort(scores, axis=None, kind="stable")]
+        home = np.full(scores.shape, -1, dtype=np.int8)  # 1 / 0: brought home or not; -1: not checked
+        mark, kept = order[0]
+        for m, k in order[: len(plan)]:
+            if not np.isfinite(scores[m, k]):
+                break
+            home[m, k] = _returns_home(self._query_path(snapshots[m][0][k]), demos)
+            if home[m, k]:
+                mark, kept = m, k
+                break
+        state, history = snapshots[mark][0][kept], snapshots[mark][1][kept]
         self.loss_history_ = history
-        self._set_state({**_export(model, scale), "damping_start": np.array(start),
-                         "anchor_tangent": np.array(model.anchor == "tangent")})
+        selection = {"selection_scores": scores, "selection_epochs": np.array(marks), "selection_home": home,
+                     "selection_tangent": np.array([a == "tangent" for _, a in plan]),
+                     "selection_kept": np.array([mark, kept])}
+        self._set_state({**state, **selection})
         self.dim_ = x.shape[1]
         return self
 
@@ -191,12 +230,27 @@ class IL2S(Learner):
         #: the anchor the model was trained with ("auto" picks one during fit)
         self.anchor_ = "tangent" if bool(state.get("anchor_tangent", False)) else "value"  # files before 0.3: value
         self._one_shape = (1, np.asarray(state["icnn_W"]).shape[1])
-        self._path = QueryPath(state, alpha=self.alpha, eps=self.eps, d=self.d, kind=self.activation,
-                               damping=self.damping, anchor=self.anchor_)
+        self._path = self._query_path(state)
+
+    def _query_path(self, state: dict[str, np.ndarray]) -> QueryPath:
+        tangent = bool(state.get("anchor_tangent", False))
+        return QueryPath(state, alpha=self.alpha, eps=self.eps, d=self.d, kind=self.activation,
+                         damping=self.damping, anchor="tangent" if tangent else "value")
+
+    @property
+    def selection_(self) -> dict[str, np.ndarray]:
+        """The candidates of the fit, per checkpoint epoch and candidate: reproduction error (data units),
+        whether they brought the probe starts home (1, 0; -1: not checked), the anchors, and which was kept."""
+        s = self._state
+        if "selection_scores" not in s:  # files before 0.4 trained one model
+            return {}
+        mark, kept = (int(v) for v in s["selection_kept"])
+        return {"reproduction_error": s["selection_scores"], "epochs": s["selection_epochs"], "home": s["selection_home"],
+                "anchor": np.where(s["selection_tangent"], "tangent", "value"), "kept": (mark, kept)}
 
 
 class _Training:
-    """One model under Adam with a cosine learning-rate decay over the full ``epochs``, resumable."""
+    """All copies of a batched model under one Adam with a cosine learning-rate decay; their losses are summed."""
 
     def __init__(self, model, X, Y, weight: float, params: "IL2S"):
         import torch
@@ -208,9 +262,10 @@ class _Training:
         self.batch = min(int(params.batch_size), n)
         self.per_epoch = -(-n // self.batch)
         steps = max(1, int(params.epochs) * self.per_epoch)
-        self.opt = torch.optim.Adam(model.parameters(), lr=float(params.lr))
+        # fused: one kernel for every parameter instead of a dozen small operations each (a fifth of a step)
+        self.opt = torch.optim.Adam(model.parameters(), lr=float(params.lr), fused=True)
         self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=steps, eta_min=float(params.lr) / 100)
-        self.history = np.empty(int(params.epochs))
+        self.history = np.empty((len(model.anchors), int(params.epochs)))  # per copy, mean loss per epoch
         self.done = 0
 
     def train(self, epochs: int, bar) -> None:
@@ -219,26 +274,102 @@ class _Training:
         X, Y, n, batch, model = self.X, self.Y, len(self.X), self.batch, self.model
         for _ in range(epochs):
             order = torch.randperm(n, generator=self.gen)
-            total = 0.0
+            total = torch.zeros(len(model.anchors), dtype=torch.float64)
             for k in range(self.per_epoch):
                 idx = order[k * batch : (k + 1) * batch]
                 err = model(X[idx]) - Y[idx]
-                loss = self.weight * (err * err).sum(1).mean()
+                losses = self.weight * (err * err).sum(-1).mean(-1)  # one per copy
                 self.opt.zero_grad(set_to_none=True)
-                loss.backward()
+                losses.sum().backward()  # copies share no weights: each gets its own gradient
                 self.opt.step()
                 self.sched.step()
                 model.icnn.project()
-                total += loss.detach().item() * len(idx)
-            self.history[self.done] = total / n
+                total += losses.detach().double() * len(idx)
+            self.history[:, self.done] = (total / n).numpy()
             bar.update()
-            bar.set_postfix(anchor=model.anchor, loss=f"{self.history[self.done]:.4g}", refresh=False)
+            bar.set_postfix(loss=f"{self.history[:, self.done].min():.4g}", refresh=False)
             self.done += 1
 
-    def recent_loss(self) -> float:
-        """Mean training loss over the last tenth of the epochs so far (mini-batch noise averaged out)."""
-        k = max(1, self.done // 10)
-        return float(self.history[self.done - k : self.done].mean())
+
+def _initialise(model, inits: list[int], seed: int) -> None:
+    """Give copy k the initial weights of initialisation inits[k], drawn from (seed, inits[k]) alone.
+
+    Copies with the same initialisation start equal, and initialisation i does not depend on how
+    many candidates train beside it (``candidates=1`` trains exactly the first of any larger fit).
+    """
+    import itertools
+
+    import torch
+
+    from dsbench_il2s.networks import ICNN, Nominal
+
+    dim = model.icnn.W.shape[2]
+    fcnn_widths = tuple(w.shape[1] for w in model.nominal.weights[:-1])
+    with torch.no_grad():
+        for i in sorted(set(inits)):
+            torch.manual_seed(int(np.random.SeedSequence([seed, i]).generate_state(1)[0]))
+            one = itertools.chain(Nominal(dim, fcnn_widths).parameters(), ICNN(dim, model.icnn.widths).parameters())
+            ours = itertools.chain(model.nominal.parameters(), model.icnn.parameters())
+            for mine, theirs in zip(ours, one, strict=True):
+                for k in (k for k, j in enumerate(inits) if j == i):
+                    mine[k] = theirs[0]
+
+
+def _checkpoints(epochs: int, count: int) -> list[int]:
+    """``count`` epochs evenly spaced over the second half of training, the last one at the end."""
+    if count < 1:
+        raise ValueError(f"checkpoints must be a positive integer, got {count}")
+    marks = sorted({max(1, round(epochs * (1 - 0.5 * j / count))) for j in range(count)})
+    return marks if epochs > 0 else [0]
+
+
+def _returns_home(path, demos) -> bool:
+    """Whether the flow brings probe starts round the demos home, in the sense of protocol v1.
+
+    PROBES starts drawn (fixed seed) from the demos' bounding box enlarged PROBE_BOX times about
+    its centre, rolled out for EXTEND_FACTOR times the longest demo's duration, must all come
+    within CONVERGED_FRACTION of the workspace of the goal. A fit never keeps a candidate
+    that reproduces the demos well but strands a start nearby when another one does not.
+    """
+    from dsbench.evaluation import CONVERGED_FRACTION, EXTEND_FACTOR
+
+    lo, hi = demos.bounds
+    centre, half = (lo + hi) / 2, (hi - lo) / 2 * PROBE_BOX
+    x = centre + np.random.default_rng(PROBE_SEED).uniform(-1, 1, (PROBES, len(lo))) * half
+    # the protocol's horizon in PROBE_STRIDE times fewer, longer Euler steps, stopping once all are home
+    dt = PROBE_STRIDE * float(np.mean([(d.t[-1] - d.t[0]) / (len(d) - 1) for d in demos]))
+    tolerance = CONVERGED_FRACTION * demos.workspace_size
+    steps = -(-EXTEND_FACTOR * max(len(d) for d in demos) // PROBE_STRIDE)
+    with np.errstate(all="ignore"):
+        for step in range(1, steps + 1):
+            x = x + dt * path.predict(x)
+            if step % 50 == 0 or step == steps:
+                if np.all(np.linalg.norm(x, axis=1) <= tolerance):
+                    return True
+                if not np.all(np.isfinite(x)):
+                    return False
+    return False
+
+
+def _reproduction_error(path, demos) -> float:
+    """How far a model's reproductions stray from the demos: the symmetric mean closest-point distance.
+
+    Each demo's start is rolled out as in protocol v1 (``dsbench.rollout.reproduce``); per demo,
+    the mean distance from every rollout sample to the nearest demo sample and back, averaged over
+    the demos, in the data's units. Timing-free like DTW, but no alignment to compute.
+    """
+    from scipy.spatial import cKDTree
+
+    from dsbench import rollout
+
+    errors = []
+    for r, demo in zip(rollout.reproduce(path.predict, demos), demos):
+        if not np.all(np.isfinite(r)):
+            return float("inf")
+        there, _ = cKDTree(demo.x).query(r)  # each rollout sample to its nearest demo sample
+        back, _ = cKDTree(r).query(demo.x)
+        errors.append(0.5 * (there.mean() + back.mean()))
+    return float(np.mean(errors))
 
 
 def _ints(widths) -> tuple[int, ...]:
@@ -258,15 +389,19 @@ def _training_points(demos, subsample: int) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(xs), np.concatenate(vs)
 
 
-def _export(model, scale: float) -> dict[str, np.ndarray]:
-    """The learned weights as plain float64 arrays (normalised coordinates) plus the scale."""
-    state = {"scale": np.array(scale), "fc_layers": np.array(len(model.nominal.layers))}
-    for i, layer in enumerate(model.nominal.layers):
-        state[f"fc{i}_w"] = layer.weight.detach().numpy().copy()
-        state[f"fc{i}_b"] = layer.bias.detach().numpy().copy()
+def _export(model, k: int, scale: float) -> dict[str, np.ndarray]:
+    """Copy k's learned weights as plain float64 arrays (normalised coordinates) plus the scale."""
+
+    def out(t) -> np.ndarray:
+        return t[k].detach().double().numpy().copy()
+
+    state = {"scale": np.array(scale), "fc_layers": np.array(len(model.nominal.weights))}
+    for i, (w, b) in enumerate(zip(model.nominal.weights, model.nominal.biases)):
+        state[f"fc{i}_w"] = out(w)
+        state[f"fc{i}_b"] = out(b)[0]
     state["icnn_widths"] = np.array(model.icnn.widths)
-    state["icnn_W"] = model.icnn.W.detach().numpy().copy()
-    state["icnn_b"] = model.icnn.b.detach().numpy().copy()
+    state["icnn_W"] = out(model.icnn.W)
+    state["icnn_b"] = out(model.icnn.b)[0]
     for i, u in enumerate(model.icnn.U):
-        state[f"icnn_U{i}"] = u.detach().numpy().copy()
+        state[f"icnn_U{i}"] = out(u)
     return state

@@ -1,5 +1,12 @@
 """The torch modules IL2S trains: nominal FCNN, ICNN Lyapunov function, and their projection.
 
+Every module holds ``models`` independent copies of its weights side by side (a leading axis of
+every parameter) and evaluates all of them in the same batched products: these networks are so
+small that a training step costs the number of tensor operations, not their size, so several
+candidate models train for little more than the price of one (``IL2S(candidates=...)``). The
+copies share nothing but the input; their losses are summed, so each copy's gradient, and with
+Adam (elementwise) each copy's trajectory, is the one it would have alone.
+
 Everything works in the learner's normalised coordinates (states divided by a length scale,
 time kept in the data's unit). The ICNN gradient is written out by hand, as in the compiled query
 path (``inference.py``), so training differentiates one explicit graph instead of a
@@ -41,34 +48,44 @@ def ramp(r: torch.Tensor, start: float) -> torch.Tensor:
     return t * t * (3.0 - 2.0 * t)
 
 
+def _uniform(models: int, *shape: int, bound: float) -> nn.Parameter:
+    return nn.Parameter(torch.empty(models, *shape).uniform_(-bound, bound))
+
+
 class Nominal(nn.Module):
     """f̂(x) = h(x) − h(0) − κ ρ(‖x‖) x with h a tanh FCNN: the goal is an equilibrium of f̂ by construction.
 
     The tanh units saturate away from the demos, where h tends to a constant drift; the linear
     term (κ ≥ 0, ``damping``) turns that far field into a pull towards the goal. ρ switches it
     on only beyond ``start`` (the demos' reach), so inside, h fits the demos unhindered.
+    Layer k of copy m: weights[k][m] (out, in), biases[k][m] (1, out), initialised as nn.Linear.
     """
 
-    def __init__(self, dim: int, widths: tuple[int, ...], damping: float = 0.0, start: float = 0.0):
+    def __init__(self, dim: int, widths: tuple[int, ...], models: int = 1, damping: float = 0.0, start: float = 0.0):
         super().__init__()
         sizes = (dim, *widths, dim)
-        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.weights = nn.ParameterList(_uniform(models, b, a, bound=1 / math.sqrt(a)) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.biases = nn.ParameterList(_uniform(models, 1, b, bound=1 / math.sqrt(a)) for a, b in zip(sizes[:-1], sizes[1:]))
         self.damping = damping
         self.start = start
 
     def h(self, x: torch.Tensor) -> torch.Tensor:
-        for layer in self.layers[:-1]:
-            x = torch.tanh(layer(x))
-        return self.layers[-1](x)
+        """x (models, n, dim) → h (models, n, dim)."""
+        last = len(self.weights) - 1
+        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
+            x = torch.baddbmm(b, x, w.transpose(1, 2))
+            if k < last:
+                x = torch.tanh(x)
+        return x
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x has the origin appended as its last row; returns f̂ for the other rows."""
-        h = self.h(x)
-        x = x[:-1]
+    def forward(self, xa: torch.Tensor) -> torch.Tensor:
+        """xa (models, n + 1, dim) with the origin as its last row; returns f̂ (models, n, dim) for the others."""
+        h = self.h(xa)
+        x = xa[:, :-1]
         if not self.damping:
-            return h[:-1] - h[-1:]
-        pull = self.damping * ramp((x * x).sum(1).sqrt(), self.start)
-        return h[:-1] - h[-1:] - pull[:, None] * x
+            return h[:, :-1] - h[:, -1:]
+        pull = self.damping * ramp((x * x).sum(-1).sqrt(), self.start)
+        return h[:, :-1] - h[:, -1:] - pull[..., None] * x
 
 
 class ICNN(nn.Module):
@@ -76,26 +93,21 @@ class ICNN(nn.Module):
 
     Convexity needs U_i ≥ 0 (and σ convex, non-decreasing); ``project()`` clips U after each
     optimiser step. The passthrough weights W_i are stacked in one matrix so every layer's
-    x-term comes from a single product.
+    x-term comes from a single product. Copy m: W[m] (Σ widths + 1, dim), b[m] (1, Σ widths + 1),
+    U[i][m] (widths[i + 1], widths[i]) (the output's u last).
     """
 
-    def __init__(self, dim: int, widths: tuple[int, ...]):
+    def __init__(self, dim: int, widths: tuple[int, ...], models: int = 1):
         super().__init__()
         self.widths = tuple(widths)
         outs = (*self.widths, 1)
-        self.W = nn.Parameter(torch.empty(sum(outs), dim))
-        self.b = nn.Parameter(torch.empty(sum(outs)))
-        self.U = nn.ParameterList(nn.Parameter(torch.empty(o, i)) for i, o in zip(self.widths, outs[1:]))
-        self.splits = list(outs)
-        self.reset_parameters(dim)
-
-    def reset_parameters(self, dim: int) -> None:
         bound = 1.0 / math.sqrt(dim)
-        nn.init.uniform_(self.W, -bound, bound)
-        nn.init.uniform_(self.b, -bound, bound)
-        for u in self.U:
-            # non-negative, scaled so a unit of every layer sees a sum of order one
-            nn.init.uniform_(u, 0.0, 1.0 / u.shape[1])
+        self.W = _uniform(models, sum(outs), dim, bound=bound)
+        self.b = _uniform(models, 1, sum(outs), bound=bound)
+        # non-negative, scaled so a unit of every layer sees a sum of order one
+        self.U = nn.ParameterList(nn.Parameter(torch.empty(models, o, i).uniform_(0.0, 1.0 / i))
+                                  for i, o in zip(self.widths, outs[1:]))
+        self.splits = list(outs)
 
     @torch.no_grad()
     def project(self) -> None:
@@ -103,68 +115,78 @@ class ICNN(nn.Module):
             u.clamp_(min=0.0)
 
     def forward(self, x: torch.Tensor, kind: str, d: float) -> tuple[torch.Tensor, torch.Tensor]:
-        """g (n,) and ∇g (n, dim), with ∇g by reverse accumulation written out."""
-        passthrough = torch.split(x @ self.W.T + self.b, self.splits, dim=1)
-        Ws = torch.split(self.W, self.splits, dim=0)
+        """x (n, dim) or (models, n, dim) → g (models, n) and ∇g (models, n, dim), ∇g by reverse accumulation written out."""
+        if x.dim() == 2:
+            x = x.expand(self.W.shape[0], -1, -1)
+        passthrough = torch.split(torch.baddbmm(self.b, x, self.W.transpose(1, 2)), self.splits, dim=2)
+        Ws = torch.split(self.W, self.splits, dim=1)
         z, slope = activation(passthrough[0], kind, d)
         slopes = [slope]
         for U, p in zip(self.U[:-1], passthrough[1:-1]):
-            z, slope = activation(z @ U.T + p, kind, d)
+            z, slope = activation(torch.baddbmm(p, z, U.transpose(1, 2)), kind, d)
             slopes.append(slope)
         u_out = self.U[-1]
-        g = (z @ u_out.T + passthrough[-1])[:, 0]
-        grad = Ws[-1].expand(len(x), -1)
-        delta = u_out  # ∂g/∂z_L
+        g = torch.baddbmm(passthrough[-1], z, u_out.transpose(1, 2))[..., 0]
+        grad = Ws[-1].expand(-1, x.shape[1], -1)
+        delta = u_out  # ∂g/∂z_L, broadcast over the rows
         for i in range(len(self.widths) - 1, -1, -1):
             delta = delta * slopes[i]  # ∂g/∂(pre-activation of layer i)
-            grad = grad + delta @ Ws[i]
+            grad = grad + torch.bmm(delta, Ws[i])
             if i:
-                delta = delta @ self.U[i - 1]
+                delta = torch.bmm(delta, self.U[i - 1])
         return g, grad
 
 
 class StableDynamics(nn.Module):
-    """f = f̂ − ∇V · ReLU(∇Vᵀf̂ + αV) / ‖∇V‖² with V(x) = σ(g₀(x)) + ε‖x‖².
+    """f = f̂ − ∇V · ReLU(∇Vᵀf̂ + αV) / ‖∇V‖² with V(x) = σ(g₀(x)) + ε‖x‖², one copy per entry of ``anchors``.
 
-    g₀ is the ICNN anchored at the goal. ``anchor="value"`` is the paper's g₀ = g(x) − g(0): where
-    g dips below g(0) (a convex region around the goal that training does not control), σ(g₀) = 0
-    and V degenerates to ε‖x‖², so the projection forces the distance to the goal down at rate α
-    and a demo that first moves away from the goal (LASA's Angle) cannot be followed; no
-    gradient reaches g there to undo it. ``"tangent"`` (the default) also subtracts the tangent
-    plane, g₀ = g(x) − g(0) − ∇g(0)ᵀx: still convex and of the ICNN's form (the linear term
-    joins the output passthrough), now with its minimum 0 at the goal, so σ(g₀) > 0 wherever
-    g₀ ≥ d is reached and the flat region is gone.
+    g₀ is the ICNN anchored at the goal. ``"value"`` is the paper's g₀ = g(x) − g(0): where g dips
+    below g(0) (a convex region around the goal that training does not control), σ(g₀) = 0 and V
+    degenerates to ε‖x‖², so the projection forces the distance to the goal down at rate α and a
+    demo that first moves away from the goal (LASA's Angle) cannot be followed; no gradient
+    reaches g there to undo it. ``"tangent"`` also subtracts the tangent plane,
+    g₀ = g(x) − g(0) − ∇g(0)ᵀx: still convex and of the ICNN's form (the linear term joins the
+    output passthrough), now with its minimum 0 at the goal, so σ(g₀) > 0 wherever g₀ ≥ d is
+    reached and the flat region is gone. Neither is better on every shape (Worm needs "value").
     """
 
     def __init__(self, dim: int, fcnn_widths, icnn_widths, *, alpha: float, eps: float, d: float, kind: str,
-                 damping: float = 0.0, damping_start: float = 0.0, anchor: str = "tangent"):
+                 damping: float = 0.0, damping_start: float = 0.0, anchors: tuple[str, ...] = ("tangent",)):
         super().__init__()
         activation(torch.zeros(1), kind, d)  # fail early on an unknown activation
-        if anchor not in ANCHORS:
-            raise ValueError(f"anchor must be one of {ANCHORS}, got {anchor!r}")
-        self.nominal = Nominal(dim, tuple(fcnn_widths), damping, damping_start)
-        self.icnn = ICNN(dim, tuple(icnn_widths))
-        self.alpha, self.eps, self.d, self.kind, self.anchor = alpha, eps, d, kind, anchor
+        for anchor in anchors:
+            if anchor not in ANCHORS:
+                raise ValueError(f"anchor must be one of {ANCHORS}, got {anchor!r}")
+        self.anchors = tuple(anchors)
+        models = len(self.anchors)
+        self.nominal = Nominal(dim, tuple(fcnn_widths), models, damping, damping_start)
+        self.icnn = ICNN(dim, tuple(icnn_widths), models)
+        self.register_buffer("tangent", torch.tensor([[a == "tangent"] for a in self.anchors], dtype=torch.get_default_dtype()))
+        self.alpha, self.eps, self.d, self.kind = alpha, eps, d, kind
 
-    def lyapunov(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """V and ∇V at the rows of x; g(0) and ∇g(0) are evaluated with the current weights on every call."""
-        xa = torch.cat([x, x.new_zeros(1, x.shape[1])])
+    def _with_goal(self, x: torch.Tensor) -> torch.Tensor:
+        """x (n, dim) → (models, n + 1, dim): every copy sees the rows and the goal after them."""
+        return torch.cat([x, x.new_zeros(1, x.shape[1])]).expand(len(self.anchors), -1, -1)
+
+    def lyapunov(self, x: torch.Tensor, xa: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """V (models, n) and ∇V (models, n, dim) at the rows of x; g(0), ∇g(0) from the current weights on every call."""
+        xa = self._with_goal(x) if xa is None else xa
         g, grad_g = self.icnn(xa, self.kind, self.d)
-        g0, grad_g0 = g[:-1] - g[-1], grad_g[:-1]
-        if self.anchor == "tangent":
-            g0 = g0 - x @ grad_g[-1]
-            grad_g0 = grad_g0 - grad_g[-1]
+        x = xa[:, :-1]
+        grad0 = self.tangent[..., None] * grad_g[:, -1:]  # ∇g(0) for tangent copies, 0 for value copies
+        g0 = g[:, :-1] - g[:, -1:] - (x * grad0).sum(-1)
         s, ds = activation(g0, self.kind, self.d)
-        V = s + self.eps * (x * x).sum(1)
-        return V, ds[:, None] * grad_g0 + 2.0 * self.eps * x
+        V = s + self.eps * (x * x).sum(-1)
+        return V, ds[..., None] * (grad_g[:, :-1] - grad0) + 2.0 * self.eps * x
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        xa = torch.cat([x, x.new_zeros(1, x.shape[1])])
+        """f (models, n, dim) at the rows of x (n, dim)."""
+        xa = self._with_goal(x)
         fhat = self.nominal(xa)
-        V, grad_v = self.lyapunov(x)
-        violation = torch.relu((grad_v * fhat).sum(1) + self.alpha * V)
-        norm2 = (grad_v * grad_v).sum(1)
+        V, grad_v = self.lyapunov(x, xa)
+        violation = torch.relu((grad_v * fhat).sum(-1) + self.alpha * V)
+        norm2 = (grad_v * grad_v).sum(-1)
         # ∇V = 0 only at the goal, where f̂ = 0 too: no correction there, and no 0/0 in the graph
         safe = norm2 > 0
         coef = torch.where(safe, violation / torch.where(safe, norm2, torch.ones_like(norm2)), torch.zeros_like(norm2))
-        return fhat - coef[:, None] * grad_v
+        return fhat - coef[..., None] * grad_v

@@ -7,9 +7,10 @@ import torch
 from dsbench.lasa import load_shape
 from dsbench.stability import sample_box
 from dsbench_il2s.learner import IL2S
-from dsbench_il2s.networks import ICNN, activation
+from dsbench_il2s.networks import ICNN, StableDynamics, activation
 
 FAST = dict(epochs=60, subsample=10, batch_size=256)
+ONE = dict(candidates=1, checkpoints=1)  # one model, scored once: for tests that are not about the selection
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +56,7 @@ def test_icnn_is_convex_by_jensen_and_projection_matters():
     lam = torch.from_numpy(rng.uniform(0, 1, (4000, 1)))
 
     def jensen_gap():
-        g = lambda x: net(x, "smooth_relu", 0.1)[0]
+        g = lambda x: net(x, "smooth_relu", 0.1)[0][0]
         with torch.no_grad():
             return (lam[:, 0] * g(a) + (1 - lam[:, 0]) * g(b) - g(lam * a + (1 - lam) * b)).min().item()
 
@@ -71,7 +72,26 @@ def test_hand_written_icnn_gradient_matches_autograd():
     for kind in ("smooth_relu", "relu"):
         g, grad = net(x, kind, 0.2)
         (auto,) = torch.autograd.grad(g.sum(), x)
-        torch.testing.assert_close(grad, auto, atol=1e-12, rtol=1e-10)
+        torch.testing.assert_close(grad[0], auto, atol=1e-12, rtol=1e-10)
+
+
+def test_batched_copies_compute_what_each_would_alone():
+    """Copies side by side in one module are independent networks: copy k = a one-copy net with copy k's weights."""
+    torch.manual_seed(2)
+    many = StableDynamics(2, (8, 8), (6, 5), alpha=0.5, eps=0.01, d=0.1, kind="smooth_relu", damping=0.3,
+                          anchors=("tangent", "value", "tangent")).double()
+    x = torch.randn(40, 2, dtype=torch.float64)
+    f = many(x)
+    (f[1] ** 2).sum().backward()  # only copy 1's weights see copy 1's loss
+    for k in range(3):
+        one = StableDynamics(2, (8, 8), (6, 5), alpha=0.5, eps=0.01, d=0.1, kind="smooth_relu", damping=0.3,
+                             anchors=(many.anchors[k],)).double()
+        with torch.no_grad():
+            for mine, theirs in zip(one.parameters(), many.parameters(), strict=True):
+                mine[0] = theirs[k]
+        torch.testing.assert_close(one(x)[0], f[k], atol=1e-13, rtol=1e-12)
+        for p in many.parameters():
+            assert (p.grad[k].abs().max() > 0) == (k == 1)
 
 
 def test_trained_lyapunov_is_convex(trained, gshape):
@@ -125,7 +145,7 @@ def test_decrease_condition_holds_over_three_times_the_demo_box(trained, gshape)
 @pytest.mark.parametrize("variant", ["trained", dict(anchor="value"), dict(anchor="tangent"),
                                      dict(activation="relu", damping=0.5, damping_radius=0.5)])
 def test_compiled_query_path_matches_an_autograd_reimplementation(trained, gshape, variant):
-    a = trained if variant == "trained" else IL2S(epochs=3, subsample=20, **variant).fit(gshape)
+    a = trained if variant == "trained" else IL2S(epochs=3, subsample=20, **ONE, **variant).fit(gshape)
     s = {k: torch.from_numpy(np.asarray(v, dtype=float)) for k, v in a.state_dict().items()}
     scale = float(s["scale"])
     x = torch.from_numpy(sample_box(gshape, 300, seed=9) / scale).requires_grad_(True)
@@ -166,7 +186,9 @@ def test_compiled_query_path_matches_an_autograd_reimplementation(trained, gshap
 
 def test_training_reduces_the_loss_and_keeps_its_history(trained):
     hist = trained.loss_history_
-    assert hist.shape == (FAST["epochs"],) and np.all(np.isfinite(hist))
+    mark, _ = trained.selection_["kept"]
+    assert hist.shape == (trained.selection_["epochs"][mark],) and len(hist) >= FAST["epochs"] // 2
+    assert np.all(np.isfinite(hist))
     assert hist[-5:].mean() < 0.5 * hist[:5].mean()
 
 
@@ -174,7 +196,7 @@ def test_relu_ablation_runs_the_same_path_and_is_not_c1(gshape):
     grads = {}
     line = np.linspace([-3.0, -2.0], [3.0, 2.5], 20_001)  # a segment through the goal region
     for kind in ("smooth_relu", "relu"):
-        model = IL2S(activation=kind, **FAST).fit(gshape)
+        model = IL2S(activation=kind, **FAST, **ONE).fit(gshape)
         assert np.array_equal(model.predict(np.zeros((1, 2))), np.zeros((1, 2)))
         gv = model.lyapunov_gradient(line)
         # largest change of ∇V between neighbours 3e-4 mm apart, relative to its typical size
@@ -196,7 +218,7 @@ def test_unknown_activation_is_refused(gshape):
     dict(damping=1.0, damping_radius=1.0),
 ])
 def test_single_state_path_matches_the_batch_path(gshape, params):
-    model = IL2S(epochs=2, subsample=20, **params).fit(gshape)
+    model = IL2S(epochs=2, subsample=20, **ONE, **params).fit(gshape)
     x = sample_box(gshape, 200, scale=2.0, seed=10)
     one = np.concatenate([model.predict(row[None]) for row in x])
     np.testing.assert_allclose(one, model.predict(x), rtol=1e-10, atol=1e-12 * np.abs(x).max())
@@ -210,7 +232,7 @@ def test_single_state_path_matches_the_batch_path(gshape, params):
 def test_far_field_pull_acts_only_outside_the_damping_radius(gshape):
     from dsbench_il2s.inference import QueryPath
 
-    model = IL2S(epochs=2, subsample=20, damping=0.7, damping_radius=1.0).fit(gshape)
+    model = IL2S(epochs=2, subsample=20, damping=0.7, damping_radius=1.0, **ONE).fit(gshape)
     x_all, _ = gshape.stacked()
     reach = np.linalg.norm(x_all, axis=1).max()
     state = model.state_dict()
@@ -230,18 +252,88 @@ def test_far_field_pull_acts_only_outside_the_damping_radius(gshape):
     assert np.all((share > 0) & (share < 1)) and np.all(np.diff(share[np.argsort(radius[ramp])]) >= -1e-12)
 
 
-def test_auto_anchor_continues_the_better_trial_exactly(gshape, monkeypatch):
-    import dsbench_il2s.learner as module
+def test_fit_keeps_the_candidate_that_reproduces_the_demos_best(gshape):
+    from dsbench_il2s.learner import _reproduction_error
 
-    monkeypatch.setattr(module, "SELECT_EPOCHS", 8)
     common = dict(epochs=20, subsample=20, seed=3)
-    auto = IL2S(anchor="auto", **common).fit(gshape)
-    fixed = {a: IL2S(anchor=a, **common).fit(gshape) for a in ("tangent", "value")}
-    kept, other = fixed[auto.anchor_], fixed["value" if auto.anchor_ == "tangent" else "tangent"]
-    # the kept anchor's trial had the lower loss over its last epochs, and training went on from it unchanged
-    assert kept.loss_history_[7] <= other.loss_history_[7]
-    np.testing.assert_array_equal(auto.loss_history_, kept.loss_history_)
-    x = sample_box(gshape, 100, seed=12)
-    np.testing.assert_array_equal(auto.predict(x), kept.predict(x))
+    auto = IL2S(anchor="auto", candidates=2, checkpoints=3, **common).fit(gshape)
+    sel = auto.selection_
+    scores = sel["reproduction_error"]
+    assert list(sel["anchor"]) == ["tangent", "value", "tangent", "value"]
+    assert list(sel["epochs"]) == [13, 17, 20] and scores.shape == (3, 4)
+    assert len(set(np.round(scores[-1], 9))) == 4, "the candidates should differ"
+    mark, kept = sel["kept"]
+    assert (mark, kept) == np.unravel_index(np.argmin(scores), scores.shape)
+    assert auto.anchor_ == sel["anchor"][kept]
+    # the kept model is the scored one, as it was at that checkpoint, with the loss history up to there
+    assert _reproduction_error(auto._path, gshape) == pytest.approx(scores[mark, kept], rel=1e-12)
+    assert len(auto.loss_history_) == sel["epochs"][mark]
+    # initialisation 0 does not depend on the candidates beside it: one candidate trains the same first model
+    alone = IL2S(anchor="tangent", candidates=1, checkpoints=3, **common).fit(gshape)
+    np.testing.assert_allclose(alone.selection_["reproduction_error"][:, 0], scores[:, 0], rtol=1e-4)
     with pytest.raises(ValueError, match="anchor"):
         IL2S(anchor="median", epochs=1).fit(gshape)
+    for bad in (dict(candidates=0), dict(checkpoints=0)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            IL2S(epochs=1, **bad).fit(gshape)
+
+
+def test_fit_passes_over_a_candidate_that_strands_a_probe_start(gshape, monkeypatch):
+    import dsbench_il2s.learner as module
+
+    calls = []
+
+    def first_fails(path, demos):
+        calls.append(path)
+        return len(calls) > 1
+
+    monkeypatch.setattr(module, "_returns_home", first_fails)
+    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4).fit(gshape)
+    sel = model.selection_
+    ranked = [np.unravel_index(i, sel["reproduction_error"].shape) for i in np.argsort(sel["reproduction_error"], axis=None)]
+    assert len(calls) == 2 and sel["kept"] == ranked[1]
+    assert sel["home"][ranked[0]] == 0 and sel["home"][ranked[1]] == 1 and np.sum(sel["home"] >= 0) == 2
+
+    calls.clear()
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos: bool(calls.append(path)))
+    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4).fit(gshape)
+    # none brings the probes home: the best is kept, after at most one check per candidate
+    assert model.selection_["kept"] == ranked[0] and len(calls) == 4
+
+
+def test_returns_home_needs_every_probe_start_within_the_protocol_tolerance(gshape):
+    from dsbench_il2s.learner import _returns_home
+
+    class Flow:
+        def __init__(self, rate):
+            self.rate = rate
+
+        def predict(self, x):
+            return self.rate * x
+
+    assert _returns_home(Flow(-1.0), gshape)
+    assert not _returns_home(Flow(-0.05), gshape)  # converging, but too slowly for 5x the demo duration
+    assert not _returns_home(Flow(0.0), gshape)
+    assert not _returns_home(Flow(1.0), gshape)
+
+
+def test_reproduction_error_is_the_symmetric_mean_closest_point_distance(gshape):
+    from dsbench_il2s.learner import _reproduction_error
+
+    class Still:  # a "model" that never moves: every reproduction stays at its demo's start
+        @staticmethod
+        def predict(x):
+            return np.zeros_like(x)
+
+    expected = []
+    for demo in gshape:
+        to_start = np.linalg.norm(demo.x - demo.x[0], axis=1)
+        expected.append(0.5 * (0.0 + to_start.mean()))  # start → nearest demo sample is itself
+    assert _reproduction_error(Still, gshape) == pytest.approx(np.mean(expected), rel=1e-12)
+
+    class Away:
+        @staticmethod
+        def predict(x):
+            return np.full_like(x, np.inf)
+
+    assert _reproduction_error(Away, gshape) == float("inf")
