@@ -151,14 +151,14 @@ class IL2S(Learner):
             _initialise(model, [i for i, _ in plan], int(self.seed))
             run = _Training(model, X, Y, weight, self)
             bar = tqdm(total=epochs, desc=f"il2s fit ({len(plan)} candidates)", leave=False, disable=None)
-            scores, snapshots = [], []
+            scores, snapshots = [], []  # per checkpoint: every copy's score and exported state
             for mark in marks:
                 run.train(mark - run.done, bar)
                 # every copy as it is now, scored by how well its rollouts reproduce the demos
                 exported = [{**_export(model, k, scale), "damping_start": np.array(start),
                              "anchor_tangent": np.array(a == "tangent")} for k, (_, a) in enumerate(plan)]
                 scores.append([_reproduction_error(self._query_path(e), demos) for e in exported])
-                snapshots.append((exported, run.history[:, : run.done].copy()))
+                snapshots.append(exported)
             bar.close()
         finally:
             torch.set_num_threads(threads)
@@ -172,16 +172,16 @@ class IL2S(Learner):
         for m, k in order[: len(plan)]:
             if not np.isfinite(scores[m, k]):
                 break
-            home[m, k] = _returns_home(self._query_path(snapshots[m][0][k]), demos)
+            home[m, k] = _returns_home(self._query_path(snapshots[m][k]), demos)
             if home[m, k]:
                 mark, kept = m, k
                 break
-        state, history = snapshots[mark][0][kept], snapshots[mark][1][kept]
-        self.loss_history_ = history
+        # the loss history up to the kept checkpoint (later epochs only appended to it)
+        self.loss_history_ = run.history[kept, : marks[mark]].copy()
         selection = {"selection_scores": scores, "selection_epochs": np.array(marks), "selection_home": home,
                      "selection_tangent": np.array([a == "tangent" for _, a in plan]),
                      "selection_kept": np.array([mark, kept])}
-        self._set_state({**state, **selection})
+        self._set_state({**snapshots[mark][kept], **selection})
         self.dim_ = x.shape[1]
         return self
 
@@ -228,14 +228,13 @@ class IL2S(Learner):
     def _set_state(self, state: dict[str, np.ndarray]) -> None:
         self._state = state
         #: the anchor the model was trained with ("auto" picks one during fit)
-        self.anchor_ = "tangent" if bool(state.get("anchor_tangent", False)) else "value"  # files before 0.3: value
+        self.anchor_ = _anchor(state)
         self._one_shape = (1, np.asarray(state["icnn_W"]).shape[1])
         self._path = self._query_path(state)
 
     def _query_path(self, state: dict[str, np.ndarray]) -> QueryPath:
-        tangent = bool(state.get("anchor_tangent", False))
         return QueryPath(state, alpha=self.alpha, eps=self.eps, d=self.d, kind=self.activation,
-                         damping=self.damping, anchor="tangent" if tangent else "value")
+                         damping=self.damping, anchor=_anchor(state))
 
     @property
     def selection_(self) -> dict[str, np.ndarray]:
@@ -370,6 +369,11 @@ def _reproduction_error(path, demos) -> float:
         back, _ = cKDTree(r).query(demo.x)
         errors.append(0.5 * (there.mean() + back.mean()))
     return float(np.mean(errors))
+
+
+def _anchor(state: dict[str, np.ndarray]) -> str:
+    """The anchor a model state was trained with; files before 0.3 have no flag and used "value"."""
+    return "tangent" if bool(state.get("anchor_tangent", False)) else "value"
 
 
 def _ints(widths) -> tuple[int, ...]:
