@@ -19,9 +19,10 @@ $(VENV)/.installed: pyproject.toml $(wildcard plugins/*/pyproject.toml)
 	$(BIN)/pip install --quiet -e '.[test,ray]' $(addprefix -e ,$(PLUGINS))
 	touch $@
 
+# the table is written even when jobs failed (it lists them); make still reports the failure
 leaderboard: env
-	$(BIN)/dsbench run -d lasa/six --results results/lasa -j $(JOBS)
-	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/six -o leaderboards/lasa.md
+	status=0; $(BIN)/dsbench run -d lasa/six --results results/lasa -j $(JOBS) || status=$$?; \
+	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/six -o leaderboards/lasa.md && exit $$status
 
 test: env
 	$(BIN)/python -m pytest -q tests $(addsuffix tests,$(PLUGINS))

@@ -16,6 +16,10 @@ from dsbench.learner import Learner
 class LinearDS(Learner):
     name = "linear"
     certified = True
+    param_docs = {
+        "margin": "m in A + Aᵀ ≼ −2m·I: how strictly the flow contracts, in 1 / (the data's time unit)",
+        "max_iter": "L-BFGS iterations of the least-squares fit of A",
+    }
 
     def __init__(self, *, margin: float = 1e-3, max_iter: int = 500):
         self.margin = margin
@@ -58,11 +62,11 @@ class LinearDS(Learner):
         return self
 
     def predict(self, x):
-        x = self._check_input(x)
+        x = self.check_input(x)
         return x @ self.A_.T
 
     def lyapunov(self, x):
-        x = self._check_input(x)
+        x = self.check_input(x)
         return 0.5 * np.einsum("ij,ij->i", x, x)
 
     def state_dict(self):

@@ -3,13 +3,87 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import math
+import os
+import re
 import shlex
 import sys
+import tempfile
 from pathlib import Path
 
-from dsbench import registry
+from dsbench import __version__, registry
 from dsbench.errors import DsbenchError
+from dsbench.progress import Ticker
+
+
+# -- shared pieces -------------------------------------------------------------------------------
+class Parser(argparse.ArgumentParser):
+    """argparse for every dsbench command (sub-commands and plugins' commands inherit it): a comma
+    list led by a negative number (``--workspace -0.8,-0.2,...``) is a value, and an error is one line."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # argparse's own pattern takes single numbers only (-1, -.5), so "-0.8,-0.2" looked like an option
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,.*)?$")
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (`{self.prog} --help` lists the options)\n")
+
+
+def _bounded(kind, low: float, *, strict: bool):
+    """An argparse type: a finite ``kind`` >= ``low`` (> when ``strict``), so that a bad value stops
+    the command at once instead of failing in every job."""
+    need = f"{'an integer' if kind is int else 'a number'} {'>' if strict else '>='} {low:g}"
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            value = None
+        if value is None or not math.isfinite(value) or value < low or (strict and value == low):
+            raise argparse.ArgumentTypeError(f"{text!r} is not {need}")
+        return value
+
+    parse.__name__ = need  # argparse names the type in some messages
+    return parse
+
+
+SEED = _bounded(int, 0, strict=False)  # numpy's and torch's generators take integers >= 0
+COUNT = _bounded(int, 1, strict=False)
+POSITIVE = _bounded(float, 0, strict=True)
+
+
+def _finite(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def dump_json(obj) -> str:
+    """JSON text for ``--json``: NaN and ±inf become null (bare NaN is not JSON; most readers refuse it)."""
+    return json.dumps(_finite(obj), indent=2, allow_nan=False)
+
+
+def writable_store(path):
+    """The results store at ``path``, created and proven writable before any job runs."""
+    from dsbench.results import ResultsStore
+
+    if Path(path).exists() and not Path(path).is_dir():
+        raise DsbenchError(f"--results {path} is a file; pass a folder (it is created if missing)")
+    store = ResultsStore(path)
+    try:
+        store.ensure()
+        tempfile.TemporaryFile(dir=store.rows_dir).close()
+    except OSError as exc:
+        raise DsbenchError(f"--results {path}: cannot write results there ({exc.strerror or exc}); "
+                           "pass a folder you can write to") from None
+    return store
 
 
 # -- commands ------------------------------------------------------------------------------------
@@ -19,7 +93,7 @@ def cmd_plugins(args) -> int:
     registry.registries()  # fills in what each plugin registers (commands were counted by the parser)
     infos = plugin_infos()
     if args.json:
-        print(json.dumps([vars(i) for i in infos.values()], indent=2))
+        print(dump_json([vars(i) for i in infos.values()]))
         return 0
     for info in infos.values():
         kind = "built-in" if info.builtin else "installed"
@@ -32,12 +106,34 @@ def cmd_plugins(args) -> int:
     return 0
 
 
+def _param_table(cls) -> list[dict]:
+    import inspect
+
+    return [{"name": name, "default": None if default is inspect.Parameter.empty else default,
+             "doc": cls.param_docs.get(name, "")} for name, default in cls.param_defaults().items()]
+
+
 def cmd_list(args) -> int:
     reg = registry.registries()[args.kind]
+    items = []
     for name in reg.names():
-        target = reg.entry(name).target
-        extra = f"  (group of {len(target)})" if isinstance(target, (list, tuple)) else ""
-        print(f"{name}{extra}")
+        entry = reg.entry(name)
+        item = {"name": name, "plugin": entry.plugin}
+        if isinstance(entry.target, (list, tuple)):
+            item["members"] = list(entry.target)
+        if getattr(args, "params", False):
+            item["params"] = _param_table(reg.get(name))
+        items.append(item)
+    if args.json:
+        print(dump_json(items))
+        return 0
+    for item in items:
+        extra = f"  (group of {len(item['members'])})" if "members" in item else ""
+        print(f"{item['name']}{extra}")
+        params = item.get("params", [])
+        width = max((len(f"{p['name']}={json.dumps(p['default'])}") for p in params), default=0)
+        for p in params:  # defaults as JSON: what -p NAME=VALUE takes
+            print(f"    {p['name'] + '=' + json.dumps(p['default']):{width}}  {p['doc']}".rstrip())
     return 0
 
 
@@ -46,26 +142,48 @@ def cmd_validate(args) -> int:
 
     demos = load_dataset(args.dataset)
     lengths = [len(d) for d in demos]
+    # one workspace size per unit group (a pose: m and rad), as the protocol measures them
+    sizes = {unit: size for (unit, _), size in zip(demos.unit_groups, demos.group_workspace_sizes())}
+    if args.json:
+        print(dump_json({"dataset": demos.name, "valid": True, "demos": len(demos), "dim": demos.dim,
+                         "samples": {"min": min(lengths), "max": max(lengths)},
+                         "units": {"length": demos.units[0], "time": demos.units[1]},
+                         "coord_units": list(demos.coord_units) or [demos.units[0]] * demos.dim,
+                         "workspace": sizes}))
+        return 0
+    workspace = ", ".join(f"{size:.4g} {unit}" for unit, size in sizes.items())
     print(f"{demos.name}: {len(demos)} demos, dimension {demos.dim}, {min(lengths)}-{max(lengths)} samples, "
-          f"units {demos.units[0]}/{demos.units[1]}, workspace {demos.workspace_size:.4g} {demos.units[0]}: valid")
+          f"units {demos.units[0]}/{demos.units[1]}, workspace {workspace}: valid")
     return 0
 
 
-def _learner_names(given: list[str] | None) -> list[str]:
-    return given if given else registry.learners().names()
+def _learner_names(given: list[str] | None, datasets=None) -> list[str]:
+    """The learners given, or by default every installed one that applies to ``datasets`` (a learner class
+    naming ``only_datasets`` prefixes, like the UR5e ``oracle``, is left out of defaults on other data)."""
+    if given:
+        return given
+    names = registry.learners().names()
+    if datasets is None:
+        return names
+    datasets = [str(d) for d in datasets]
+
+    def applies(name):
+        prefixes = tuple(getattr(registry.learners().get(name), "only_datasets", None) or ())
+        return not prefixes or (bool(datasets) and all(d.startswith(prefixes) for d in datasets))
+
+    return [n for n in names if applies(n)]
 
 
 def cmd_run(args) -> int:
     from dsbench import sweep as sweeps
     from dsbench.executors import make_executor
-    from dsbench.results import ResultsStore
     from dsbench.runner import make_jobs, run_jobs
 
     sweep = sweeps.build(args.learner, args.dataset, args.seed, args.param, args.grid, args.config,
-                         default_learners=registry.learners().names())
+                         default_learners=lambda datasets: _learner_names(None, datasets))
     param_sets = sweep.param_sets()
-    jobs = make_jobs(sweep.learners, sweep.datasets, sweep.seeds, param_sets)
-    store = ResultsStore(args.results)
+    jobs = make_jobs(sweep.learners, sweep.datasets, sweep.seeds, param_sets)  # refuses bad input, before any job
+    store = writable_store(args.results)
     n_sets = sum(len(v) for v in param_sets.values())
     print(f"dsbench run: {len(jobs)} jobs ({', '.join(sweep.learners)}: {n_sets} parameter sets × "
           f"{len(set(j.dataset for j in jobs))} datasets × {len(sweep.seeds)} seeds) → {store.root}", file=sys.stderr)
@@ -73,15 +191,20 @@ def cmd_run(args) -> int:
                              memory_per_job_gb=args.memory_per_job)
     summary = run_jobs(jobs, store, executor=executor, timeout=args.timeout, retry_failed=args.retry_failed,
                        progress=not args.quiet)
-    print(summary.line())
-    return 0
+    if args.json:
+        print(dump_json({**dataclasses.asdict(summary), "failed_total": summary.all_failed,
+                         "jobs_per_min": summary.rate, "results": str(store.root)}))
+    else:
+        print(summary.line())
+    return 1 if summary.all_failed else 0
 
 
 def cmd_leaderboard(args) -> int:
     from dsbench import provenance
-    from dsbench.learner import atomic_write
+    from dsbench.files import atomic_write
     from dsbench.leaderboard import render
     from dsbench.results import ResultsStore
+    from dsbench.runner import short_dataset_name
 
     df = ResultsStore(args.results).load()
     if args.dataset:
@@ -94,7 +217,7 @@ def cmd_leaderboard(args) -> int:
     metrics = args.metric or None
     command = "dsbench " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     header = [f"Made by `{command}` from {df['key'].nunique()} jobs; {provenance.now()}; protocol {df['protocol'].iloc[0]}.",
-              f"Datasets: {', '.join(sorted(df['dataset'].unique()))}.",
+              f"Datasets: {', '.join(sorted(df['dataset'].map(short_dataset_name).unique()))}.",
               f"Machines: {'; '.join(sorted(df['machine'].unique()))}. Revisions: {', '.join(sorted(df['git'].unique()))}."]
     kwargs = {"metrics": metrics} if metrics else {}
     text = render(df, args.format, detail_metric=args.detail, header_lines=header, **kwargs)
@@ -121,7 +244,8 @@ def cmd_fit(args) -> int:
     import time
 
     t0 = time.perf_counter()
-    learner = cls(**params).fit(demos)
+    with Ticker(f"fitting {args.learner} on {demos.name}", enabled=not args.quiet):
+        learner = cls(**params).fit(demos)
     fit_s = time.perf_counter() - t0
     path = learner.save(args.output)
     print(f"fitted {args.learner} on {demos.name} in {fit_s:.2f} s → {path}")
@@ -141,10 +265,11 @@ def cmd_evaluate(args) -> int:
         demos = load_dataset(name)
         if demos.dim != learner.dim_:
             raise DsbenchError(f"model {args.model} has dimension {learner.dim_} but dataset {name} has {demos.dim}")
-        results[name] = {m: {"mean": v["mean"], "std": v["std"], "unit": v["unit"]}
-                         for m, v in Evaluation(learner, demos, seed=args.seed).run(evs).items()}
+        with Ticker(f"evaluating {learner.name} on {name}", enabled=not args.quiet):
+            metrics = Evaluation(learner, demos, seed=args.seed).run(evs)
+        results[name] = {m: {"mean": v["mean"], "std": v["std"], "unit": v["unit"]} for m, v in metrics.items()}
     if args.json:
-        print(json.dumps({"model": str(args.model), "learner": learner.name, "results": results}, indent=2))
+        print(dump_json({"model": str(args.model), "learner": learner.name, "results": results}))
     else:
         from dsbench.leaderboard import fmt
 
@@ -160,11 +285,11 @@ def cmd_bench(args) -> int:
 
     from dsbench.sweep import parse_fixed
 
-    learners = _learner_names(args.learner)
+    learners = _learner_names(args.learner, [args.dataset])
     params = parse_fixed(args.param, learners)
     report = bench(learners, args.dataset, params, calls=args.calls, sim=args.sim)
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(dump_json(report))
     else:
         for r in report["learners"]:
             print(f"{r['learner']:12s} fit {r['fit_s']:.2f} s   single-state predict median {r['infer_us']:.1f} us   "
@@ -183,80 +308,98 @@ def cmd_figures(args) -> int:
     unknown = [n for n in names if n not in FIGURES]
     if unknown:
         raise DsbenchError(f"unknown figure {unknown[0]!r} (choose from {', '.join(FIGURES)})")
-    for path in make_figures(names, out=args.out, results=args.results, train=not args.no_train,
-                             workers=args.jobs, progress=not args.quiet, ur5e_results=args.ur5e_results,
-                             robot_learner=args.robot_learner, dpi=args.dpi):
-        print(path)
+    for name in names:  # one at a time, so that each path shows as soon as its figure is made
+        with Ticker(f"figures: making {name}", enabled=not args.quiet):  # it trains and simulates too
+            paths = make_figures([name], out=args.out, results=args.results, train=not args.no_train,
+                                 workers=args.jobs, progress=not args.quiet, ur5e_results=args.ur5e_results,
+                                 robot_learner=args.robot_learner, dpi=args.dpi)
+        for path in paths:
+            print(path, flush=True)
     return 0
 
 
 # -- parser --------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dsbench", description="Benchmark learned, provably stable dynamical-system policies.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser = Parser(prog="dsbench", description="Benchmark learned, provably stable dynamical-system policies.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", help="`dsbench COMMAND --help` for its options")
+    json_help = "print JSON on stdout instead of text"
 
     p = sub.add_parser("plugins", help="list plugins, versions and what each registers")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help=json_help)
     p.set_defaults(func=cmd_plugins)
     for kind in ("learners", "datasets", "evaluators", "runners"):
         p = sub.add_parser(kind, help=f"list registered {kind}")
+        p.add_argument("--json", action="store_true", help=json_help)
+        if kind == "learners":
+            p.add_argument("--params", action="store_true",
+                           help="also each learner's hyperparameters, with defaults (JSON, as -p takes them) and what each does")
         p.set_defaults(func=cmd_list, kind=kind)
 
     p = sub.add_parser("validate", help="check a dataset (name or CSV/NPZ path) and summarise it")
-    p.add_argument("dataset")
+    p.add_argument("dataset", help="registered dataset (lasa/GShape), or a CSV/NPZ file or a folder of them")
+    p.add_argument("--json", action="store_true", help=json_help)
     p.set_defaults(func=cmd_validate)
 
-    p = sub.add_parser("run", help="fit and score learners × datasets × seeds into the results store")
+    p = sub.add_parser("run", help="fit and score learners × datasets × seeds into the results store",
+                       description="Exit status 0 when every job has an ok row, 1 when any failed (the last line "
+                                   "says how many), 2 on bad input (nothing runs).")
     p.add_argument("-l", "--learner", action="append", help="learner name (repeatable; default: every installed learner)")
     p.add_argument("-d", "--dataset", action="append", help="dataset, group (lasa/six) or CSV/NPZ path (repeatable)")
-    p.add_argument("-s", "--seed", action="append", type=int, help="seed (repeatable; default 0)")
+    p.add_argument("-s", "--seed", action="append", type=SEED, help="seed, an integer >= 0 (repeatable; default 0)")
     p.add_argument("-p", "--param", action="append", help="hyperparameter override LEARNER.NAME=VALUE (JSON value)")
     p.add_argument("-g", "--grid", action="append", help="grid axis LEARNER.NAME=V1,V2,... (every combination runs)")
     p.add_argument("-c", "--config", help="TOML run file naming learners, grids, datasets and seeds")
     p.add_argument("--results", default="results", help="results folder (default: results)")
-    p.add_argument("-j", "--jobs", type=int, default=None, help="jobs in parallel (local default 1; ray: cluster CPUs)")
+    p.add_argument("-j", "--jobs", type=COUNT, default=None, help="jobs in parallel (local default 1; ray: cluster CPUs)")
     p.add_argument("--executor", default="local", choices=["local", "ray", "inline"],
                    help="where jobs run: worker processes (default), Ray tasks, or inline in this process (debugging)")
     p.add_argument("--address", help="Ray cluster address (ray executor; default: start a local Ray)")
-    p.add_argument("--cpus-per-job", type=float, default=1.0, help="CPUs each Ray task declares (default 1)")
-    p.add_argument("--memory-per-job", type=float, default=None, help="GiB of memory each Ray task declares")
-    p.add_argument("--timeout", type=float, default=1800.0, help="seconds per job before it is killed (default 1800)")
+    p.add_argument("--cpus-per-job", type=POSITIVE, default=1.0, help="CPUs each Ray task declares (default 1)")
+    p.add_argument("--memory-per-job", type=POSITIVE, default=None, help="GiB of memory each Ray task declares")
+    p.add_argument("--timeout", type=POSITIVE, default=1800.0, help="seconds per job before it is killed (default 1800)")
     p.add_argument("--retry-failed", action="store_true", help="rerun jobs whose stored row failed")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout instead of its line")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress (bar on a terminal, a line every 30 s otherwise)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("leaderboard", help="tables from the results store")
-    p.add_argument("--results", default="results")
+    p.add_argument("--results", default="results", help="results folder to read (default: results)")
     p.add_argument("-d", "--dataset", action="append", help="only these datasets or groups")
-    p.add_argument("--format", default="md", choices=["md", "csv", "html"])
-    p.add_argument("-m", "--metric", action="append", help="metrics to show (repeatable)")
-    p.add_argument("--detail", default="dtw", help="metric of the per-dataset table (default dtw)")
+    p.add_argument("--format", default="md", choices=["md", "csv", "html"], help="table format (default md)")
+    p.add_argument("-m", "--metric", action="append",
+                   help="metrics to show (repeatable; default: the UR5e task metrics on task runs, else protocol metrics)")
+    p.add_argument("--detail", default=None,
+                   help="metric of the per-dataset table (default: task_success on UR5e task runs, else dtw)")
     p.add_argument("-o", "--output", help="write to this file instead of stdout")
     p.set_defaults(func=cmd_leaderboard)
 
     p = sub.add_parser("fit", help="fit one learner on one dataset and save the model file")
-    p.add_argument("-l", "--learner", required=True)
-    p.add_argument("-d", "--dataset", required=True)
-    p.add_argument("-p", "--param", action="append")
-    p.add_argument("-s", "--seed", type=int, default=0)
+    p.add_argument("-l", "--learner", required=True, help="learner name (`dsbench learners` lists them)")
+    p.add_argument("-d", "--dataset", required=True, help="registered dataset or a CSV/NPZ file or folder")
+    p.add_argument("-p", "--param", action="append", help="hyperparameter override NAME=VALUE (JSON value; repeatable)")
+    p.add_argument("-s", "--seed", type=SEED, default=0, help="seed of a learner that takes one, an integer >= 0 (default 0)")
     p.add_argument("-o", "--output", required=True, help="model file to write (.npz)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress line while fitting")
     p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("evaluate", help="score a saved model on datasets with protocol v1")
-    p.add_argument("-m", "--model", required=True)
-    p.add_argument("-d", "--dataset", action="append", required=True)
-    p.add_argument("--metric", action="append")
-    p.add_argument("-s", "--seed", type=int, default=0)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("-m", "--model", required=True, help="model file (.npz) written by `dsbench fit` or a run")
+    p.add_argument("-d", "--dataset", action="append", required=True, help="dataset, group or CSV/NPZ path (repeatable)")
+    p.add_argument("--metric", action="append", help="metric to compute (repeatable; default: every evaluator)")
+    p.add_argument("-s", "--seed", type=SEED, default=0, help="seed of the random starts of `convergence` (default 0)")
+    p.add_argument("--json", action="store_true",
+                   help="print JSON on stdout; a value that is not a finite number (NaN, inf) is null")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress line while evaluating")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("bench", help="fit time, single-state predict latency and batch throughput")
-    p.add_argument("-l", "--learner", action="append")
-    p.add_argument("-d", "--dataset", default="lasa/GShape")
-    p.add_argument("-p", "--param", action="append")
-    p.add_argument("--calls", type=int, default=2000, help="single-state predict calls timed (≥ 1000)")
+    p.add_argument("-l", "--learner", action="append", help="learner name (repeatable; default: every installed learner)")
+    p.add_argument("-d", "--dataset", default="lasa/GShape", help="dataset to fit on (default lasa/GShape)")
+    p.add_argument("-p", "--param", action="append", help="hyperparameter override LEARNER.NAME=VALUE (JSON value)")
+    p.add_argument("--calls", type=COUNT, default=2000, help="single-state predict calls timed (≥ 1000)")
     p.add_argument("--sim", action="store_true", help="also time the headless PyBullet UR5e (steps per second)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help=json_help)
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("figures", help="the IL2S paper's figures and Table 1 from results and saved models")
@@ -265,10 +408,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results", default="results/lasa", help="results store to read and extend (default: results/lasa)")
     p.add_argument("--ur5e-results", default="results/ur5e", help="results store of the UR5e figures (default: results/ur5e)")
     p.add_argument("--robot-learner", default="il2s", help="learner of the UR5e figures (default: il2s)")
-    p.add_argument("--dpi", type=float, help="PNG resolution (default 150; the README gallery uses 60)")
+    p.add_argument("--dpi", type=POSITIVE, help="PNG resolution (default 150; the README gallery uses 60)")
     p.add_argument("--no-train", action="store_true", help="fail instead of training what is missing")
-    p.add_argument("-j", "--jobs", type=int, default=1, help="jobs in parallel when training what is missing")
-    p.add_argument("-q", "--quiet", action="store_true")
+    p.add_argument("-j", "--jobs", type=COUNT, default=1, help="jobs in parallel when training what is missing")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=cmd_figures)
 
     from dsbench.plugins import get_plugin_manager, plugin_infos
@@ -286,17 +429,30 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     try:
         parser = build_parser()
-        args = parser.parse_args(argv)
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # --help, --version, a usage error: its status, also when called in-process
+            return exc.code if isinstance(exc.code, int) else 0
         if not getattr(args, "func", None):
             parser.print_help()
             return 0
-        return int(args.func(args) or 0)
+        status = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return status
     except DsbenchError as exc:
         print(f"dsbench: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("dsbench: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (`dsbench plugins --json | head`): stop quietly, with the status of
+        # a process ended by SIGPIPE, and send what is still buffered nowhere
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 141
 
 
 if __name__ == "__main__":

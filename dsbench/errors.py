@@ -19,3 +19,7 @@ class ModelFileError(DsbenchError):
 
 class NotFittedError(DsbenchError):
     """predict/lyapunov/save called before fit."""
+
+
+class PluginError(DsbenchError):
+    """A plugin that registers something unusable (a learner that is not a Learner, a target that fails to import)."""

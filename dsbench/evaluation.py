@@ -1,4 +1,4 @@
-"""Evaluation protocol v1 (see docs/protocol.md): one fitted learner scored on one demo set.
+"""Evaluation protocol v2 (see docs/protocol.md): one fitted learner scored on one demo set.
 
 An :class:`Evaluation` computes the shared rollouts once, lazily; every metric is an
 :class:`Evaluator` plugin reading from it.
@@ -15,8 +15,8 @@ import numpy as np
 
 from dsbench import rollout
 
-PROTOCOL = "v1"
-EXTEND_FACTOR = 5  # `final` and `convergence` roll out 5x the demo length
+PROTOCOL = "v2"  # v2: sizes, tolerances and errors per unit group (metres and radians never mixed)
+EXTEND_FACTOR = 5  # `final` and `convergence` roll out 5x the longest demo's length (T_max), every start alike
 N_RANDOM_STARTS = 100
 RANDOM_BOX_SCALE = 1.5
 CONVERGED_FRACTION = 0.01  # of the workspace size
@@ -38,12 +38,35 @@ class Evaluator:
     description: str = ""
 
 
+#: metrics computed again on each further unit group of a dataset, named ``<metric>_<unit>``
+PER_GROUP = ("rmse", "dtw", "frechet", "vrmse", "final")
+
+
 class Evaluation:
-    def __init__(self, learner, demos, *, seed: int = 0, fit_s: float | None = None):
+    """Scores on ``coords``, the coordinates of one unit group (default: the first, positions);
+    convergence always asks every group to be within its own tolerance."""
+
+    def __init__(self, learner, demos, *, seed: int = 0, fit_s: float | None = None, coords=None):
         self.learner = learner
         self.demos = demos
         self.seed = seed
         self.fit_s = fit_s
+        self.coords = demos.unit_groups[0][1] if coords is None else np.asarray(coords)
+        #: JSON-ready records an evaluator keeps beside its numbers (the UR5e tasks: one per sim run,
+        #: with its outcome and reason); the runner stores them in the row
+        self.details: dict = {}
+
+    def part(self, x: np.ndarray) -> np.ndarray:
+        """The scored coordinates of states (..., d)."""
+        return x if len(self.coords) == x.shape[-1] else x[..., self.coords]
+
+    def on_group(self, coords) -> "Evaluation":
+        """The same fitted learner and rollouts, scored on other coordinates."""
+        other = Evaluation(self.learner, self.demos, seed=self.seed, fit_s=self.fit_s, coords=coords)
+        for name in ("reproductions", "extended_finals", "random_finals", "random_starts"):
+            if name in self.__dict__:
+                other.__dict__[name] = self.__dict__[name]
+        return other
 
     def predict(self, x):
         return self.learner.predict(x)
@@ -53,12 +76,24 @@ class Evaluation:
         return rollout.reproduce(self.predict, self.demos)
 
     @cached_property
+    def tolerances(self) -> np.ndarray:
+        """1% of each unit group's workspace size."""
+        return CONVERGED_FRACTION * np.asarray(self.demos.group_workspace_sizes())
+
+    @property
     def tolerance(self) -> float:
-        return CONVERGED_FRACTION * self.demos.workspace_size
+        return float(self.tolerances[0])
+
+    def converged(self, finals: np.ndarray) -> np.ndarray:
+        """Which final states are within the tolerance of the goal in every unit group."""
+        ok = np.ones(len(finals), dtype=bool)
+        for (_, idx), tol in zip(self.demos.unit_groups, self.tolerances):
+            ok &= _distance(finals[:, idx]) <= tol
+        return ok
 
     @cached_property
     def extended_finals(self) -> np.ndarray:
-        """Each reproduction continued to 5x its demo length at the demo's mean dt."""
+        """Each demo's first state rolled out 5·T_max steps (T_max: the longest demo's length) at its own mean dt."""
         x0 = np.stack([d.x[0] for d in self.demos])
         mean_dt = np.array([d.t[-1] - d.t[0] for d in self.demos]) / np.array([len(d) - 1 for d in self.demos])
         steps = EXTEND_FACTOR * max(len(d) for d in self.demos)
@@ -78,8 +113,19 @@ class Evaluation:
         return rollout.extended(self.predict, self.random_starts, np.full(N_RANDOM_STARTS, mean_dt), steps)
 
     def run(self, evaluators: dict[str, Evaluator]) -> dict[str, dict]:
-        """{name: {"mean", "std", "values", "unit"}}; an evaluator that does not apply gives NaN."""
+        """{name: {"mean", "std", "values", "unit"}}; an evaluator that does not apply gives NaN.
+
+        A dataset with several unit groups also gets the ``PER_GROUP`` metrics of each further
+        group, named ``<metric>_<unit>`` (``dtw_rad``)."""
         length, tunit = self.demos.units
+        out = self._score(evaluators, length, tunit)
+        for unit, idx in self.demos.unit_groups[1:]:
+            group = {n: ev for n, ev in evaluators.items() if n in PER_GROUP}
+            for name, value in self.on_group(idx)._score(group, unit, tunit).items():
+                out[f"{name}_{unit}"] = value
+        return out
+
+    def _score(self, evaluators: dict[str, "Evaluator"], length: str, tunit: str) -> dict[str, dict]:
         out = {}
         for name, ev in evaluators.items():
             value = ev.fn(self)
@@ -102,54 +148,53 @@ def _distance(finals: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(dist), dist, np.inf)
 
 
-# -- the metrics of protocol v1 -----------------------------------------------------------------
+# -- the metrics of protocol v2 -----------------------------------------------------------------
 def rmse(ev: Evaluation):
     from dsbench import metrics
 
-    return [metrics.rmse(r, d.x) for r, d in zip(ev.reproductions, ev.demos)]
+    return [metrics.rmse(ev.part(r), ev.part(d.x)) for r, d in zip(ev.reproductions, ev.demos)]
 
 
 def dtw(ev: Evaluation):
     from dsbench import metrics
 
-    return [metrics.dtw(r, d.x) for r, d in zip(ev.reproductions, ev.demos)]
+    return [metrics.dtw(ev.part(r), ev.part(d.x)) for r, d in zip(ev.reproductions, ev.demos)]
 
 
 def frechet(ev: Evaluation):
     from dsbench import metrics
 
-    return [metrics.frechet(r, d.x) for r, d in zip(ev.reproductions, ev.demos)]
+    return [metrics.frechet(ev.part(r), ev.part(d.x)) for r, d in zip(ev.reproductions, ev.demos)]
 
 
 def sea(ev: Evaluation):
     from dsbench import metrics
 
-    return [metrics.sea(r, d.x) for r, d in zip(ev.reproductions, ev.demos)]
+    return [metrics.sea(ev.part(r), ev.part(d.x)) for r, d in zip(ev.reproductions, ev.demos)]
 
 
 def vrmse(ev: Evaluation):
     out = []
     for d in ev.demos:
-        err = ev.predict(d.x) - d.xd
+        err = ev.part(ev.predict(d.x) - d.xd)
         out.append(float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))))
     return out
 
 
 def final(ev: Evaluation):
-    return _distance(ev.extended_finals)
+    return _distance(ev.part(ev.extended_finals))
 
 
 def convergence(ev: Evaluation):
-    ends = np.concatenate([_distance(ev.extended_finals), _distance(ev.random_finals)])
-    return float(np.mean(ends <= ev.tolerance))
+    return float(np.mean(np.concatenate([ev.converged(ev.extended_finals), ev.converged(ev.random_finals)])))
 
 
 def convergence_demos(ev: Evaluation):
-    return float(np.mean(_distance(ev.extended_finals) <= ev.tolerance))
+    return float(np.mean(ev.converged(ev.extended_finals)))
 
 
 def convergence_random(ev: Evaluation):
-    return float(np.mean(_distance(ev.random_finals) <= ev.tolerance))
+    return float(np.mean(ev.converged(ev.random_finals)))
 
 
 def fit_s(ev: Evaluation):
@@ -198,7 +243,7 @@ EVALUATORS = {
     "frechet": Evaluator(frechet, True, "{L}", description="discrete Fréchet distance"),
     "sea": Evaluator(sea, True, "{L}²", description="swept error area (2-D, equal arc length)"),
     "vrmse": Evaluator(vrmse, True, "{L}/{T}", description="velocity RMSE of predict at the demo points"),
-    "final": Evaluator(final, True, "{L}", description="distance to the goal after 5x the demo length"),
+    "final": Evaluator(final, True, "{L}", description="distance to the goal after 5x the longest demo's length"),
     "convergence": Evaluator(convergence, False, "fraction", True, "reproductions and random starts ending within 1% of the workspace"),
     "convergence_demos": Evaluator(convergence_demos, False, "fraction", True, "reproductions converged"),
     "convergence_random": Evaluator(convergence_random, False, "fraction", True, "100 random starts converged"),

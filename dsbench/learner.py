@@ -4,7 +4,8 @@ A learner subclasses :class:`Learner`:
 
 * ``__init__`` takes keyword hyperparameters only and stores them under the same names;
 * ``fit(demos) -> self``; learned state lives in attributes ending in ``_``;
-* ``predict(x)`` maps an (n, d) batch of goal-frame states to velocities, numpy in and out;
+* ``predict(x)`` maps an (n, d) batch of goal-frame states to velocities, numpy in and out
+  (starting with ``x = self.check_input(x)``);
 * ``state_dict()`` / ``load_state_dict(state)`` expose the learned state as numpy arrays, which
   ``save``/``load`` write as an ``.npz`` with a JSON header, read with ``allow_pickle=False``:
   loading a model file never executes code from it;
@@ -16,15 +17,15 @@ from __future__ import annotations
 
 import inspect
 import json
-import os
-import tempfile
+import numbers
 import zipfile
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
-from dsbench.errors import ModelFileError, NotFittedError
+from dsbench.errors import DsbenchError, ModelFileError, NotFittedError
+from dsbench.files import atomic_write
 from dsbench.provenance import versions_for
 
 FORMAT = "dsbench-model-v1"
@@ -39,6 +40,8 @@ class Learner:
     name: ClassVar[str] = ""
     #: True when the learner exposes ``lyapunov(x)`` with V(0)=0, V>0 and V decreasing along f
     certified: ClassVar[bool] = False
+    #: one line per hyperparameter, shown by ``dsbench learners --params``
+    param_docs: ClassVar[dict[str, str]] = {}
 
     # -- parameters -------------------------------------------------------------------------
     @classmethod
@@ -49,6 +52,32 @@ class Learner:
             for p in sig.parameters.values()
             if p.name != "self" and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
         ]
+
+    @classmethod
+    def param_defaults(cls) -> dict[str, Any]:
+        """Each hyperparameter's default (``inspect.Parameter.empty`` where there is none)."""
+        sig = inspect.signature(cls.__init__)
+        return {name: sig.parameters[name].default for name in cls._param_names()}
+
+    @classmethod
+    def validate_params(cls, params: dict) -> "Learner":
+        """A learner built from ``params``, each checked against its default's type, then by
+        ``_check_params``: a bad value stops a run before any job starts, as one line."""
+        defaults = cls.param_defaults()
+        label = cls.name or cls.__name__
+        for key, value in params.items():
+            if key in defaults and (want := _type_mismatch(value, defaults[key])):
+                raise DsbenchError(f"learner {label!r}: parameter {key} must be {want} like its default "
+                                   f"{defaults[key]!r}, got {value!r}")
+        try:
+            learner = cls(**params)
+            learner._check_params()
+        except (TypeError, ValueError) as exc:
+            raise DsbenchError(f"learner {label!r}: {exc}") from None
+        return learner
+
+    def _check_params(self) -> None:
+        """Override to refuse bad hyperparameter values (raise ValueError); the driver calls it before any job."""
 
     def get_params(self) -> dict[str, Any]:
         return {name: getattr(self, name) for name in self._param_names()}
@@ -85,8 +114,9 @@ class Learner:
     def is_fitted(self) -> bool:
         return getattr(self, "dim_", None) is not None
 
-    def _check_input(self, x) -> np.ndarray:
-        """(n, d) float array; raises NotFittedError / ValueError with a clear message."""
+    def check_input(self, x) -> np.ndarray:
+        """``x`` as an (n, d) float array, for ``predict``/``lyapunov`` to start with; raises
+        NotFittedError before fit and ValueError on the wrong dimension, with a clear message."""
         dim = getattr(self, "dim_", None)
         if dim is None:
             raise NotFittedError(f"{type(self).__name__} is not fitted: call fit(demos) first")
@@ -130,22 +160,6 @@ class Learner:
         learner.load_state_dict(state)
         learner.dim_ = meta["dim"]
         return learner
-
-
-def atomic_write(path: Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename: never half a file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def read_model_file(path) -> tuple[dict, dict[str, np.ndarray]]:
@@ -199,3 +213,20 @@ def _jsonable(params: dict) -> dict:
         out[key] = value
     return out
 
+
+def _type_mismatch(value, default) -> str | None:
+    """What ``value`` should be, judged by the type of ``default``; None when it fits (or no default says)."""
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else "true or false"
+    if isinstance(default, numbers.Integral):
+        return None if isinstance(value, numbers.Integral) and not isinstance(value, bool) else "an integer"
+    if isinstance(default, numbers.Real):
+        return None if isinstance(value, numbers.Real) and not isinstance(value, bool) else "a number"
+    if isinstance(default, str):
+        return None if isinstance(value, str) else "a string"
+    if isinstance(default, (list, tuple)):
+        if not isinstance(value, (list, tuple)):
+            return "a list"
+        bad = next((m for v in value if (m := _type_mismatch(v, default[0]))), None) if default else None
+        return f"a list (each item {bad})" if bad else None
+    return None

@@ -1,4 +1,4 @@
-"""Trajectory metrics of protocol v1; each works on one (T, d) pair, in the data's units."""
+"""Trajectory metrics of the protocol (docs/protocol.md); each works on one (T, d) pair, in the data's units."""
 
 from __future__ import annotations
 
@@ -6,7 +6,9 @@ import numpy as np
 
 
 def rmse(pred: np.ndarray, ref: np.ndarray) -> float:
-    """sqrt(mean_t ‖pred_t − ref_t‖²), both sampled at the same instants."""
+    """sqrt(mean_t ‖pred_t − ref_t‖²), both sampled at the same instants; inf for a diverged ``pred``."""
+    if not np.all(np.isfinite(pred)):
+        return float("inf")  # inf - inf would make it NaN
     return float(np.sqrt(np.mean(np.sum((pred - ref) ** 2, axis=1))))
 
 

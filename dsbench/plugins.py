@@ -60,13 +60,11 @@ def plugin_infos() -> dict[str, PluginInfo]:
 
 
 def reset() -> None:
-    """Forget the manager and the registries (tests that install or block plugins use this)."""
+    """Forget the manager (tests that install or block plugins use this); the registries, built from
+    the manager, follow on their next use."""
     global _pm
     _pm = None
     _infos.clear()
-    from dsbench import registry
-
-    registry.reset()
 
 
 def _load() -> pluggy.PluginManager:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import datetime
 import functools
+import hashlib
+import importlib
 import importlib.metadata
 import os
 import platform
@@ -37,6 +39,58 @@ def versions_for(cls) -> dict[str, str]:
     if dist is not None and dist[0] != "dsbench":
         out[dist[0]] = dist[1]
     return out
+
+
+#: dsbench modules that only present or transport results: editing them cannot change a row, so
+#: they stay out of the code hash (everything else in the package, protocol and sim included, is in)
+PRESENTATION_ONLY = ("cli.py", "__main__.py", "leaderboard.py", "report", "figures", "executors", "provenance.py",
+                     "results.py", "bench.py", "testing.py", "errors.py")
+
+
+def _hash_tree(root: Path, skip=()) -> str:
+    """sha256 over every .py file below ``root`` (relative path and bytes), in a fixed order."""
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        rel = f.relative_to(root)
+        if rel.parts[0] in skip or "__pycache__" in rel.parts:
+            continue
+        h.update(rel.as_posix().encode() + b"\0")
+        h.update(f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=None)
+def package_hash(module: str) -> str:
+    """Hash of the source files of the top-level package that holds ``module``.
+
+    The results cache keys on this rather than on version strings alone: a plugin edited without
+    a version bump, or bumped but not reinstalled, would otherwise be served its old rows.
+    """
+    top = module.split(".")[0]
+    pkg = importlib.import_module(top)
+    paths = list(getattr(pkg, "__path__", []))
+    if not paths:  # a single-module distribution
+        return hashlib.sha256(Path(pkg.__file__).read_bytes()).hexdigest()[:16]
+    skip = PRESENTATION_ONLY if top == "dsbench" else ()
+    return _hash_tree(Path(paths[0]), skip)
+
+
+def code_hashes(*modules: str) -> dict[str, str]:
+    """{top-level package: source hash} for dsbench and the packages of ``modules``."""
+    tops = sorted({"dsbench", *(m.split(".")[0] for m in modules)})
+    return {top: package_hash(top) for top in tops}
+
+
+def demos_fingerprint(demos) -> str:
+    """Content hash of a loaded DemoSet (every demo's t, x, xd, and the units): a dataset whose
+    files are regenerated, or a path that now holds other data, is a different dataset."""
+    import numpy as np
+
+    h = hashlib.sha256(repr((demos.dim, tuple(demos.units), tuple(demos.coord_units))).encode())
+    for d in demos:
+        for a in (d.t, d.x, d.xd):
+            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
 
 
 @functools.lru_cache(maxsize=None)

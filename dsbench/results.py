@@ -19,7 +19,7 @@ from pathlib import Path
 import pandas as pd
 
 from dsbench.errors import DsbenchError
-from dsbench.learner import atomic_write
+from dsbench.files import atomic_write
 
 DEFAULT_DIR = Path("results")
 

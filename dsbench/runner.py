@@ -2,17 +2,17 @@
 
 The driver alone writes rows (atomically, one file per job), so a worker that raises, hangs past
 the timeout or is lost costs at most its own job, and a killed run resumes where it stopped.
-Executors (``dsbench/executors/``) only run jobs: worker processes here, or Ray tasks on a cluster.
+Executors (``dsbench/executors/``) only run jobs (:mod:`dsbench.worker`): worker processes here, or Ray
+tasks on a cluster.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import numbers
 import os
-import tempfile
 import time
-import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,17 +28,19 @@ MAX_ATTEMPTS = 2  # a job whose worker is lost (killed, crashed) is run once mor
 @dataclass(frozen=True)
 class Job:
     learner: str
-    dataset: str
+    dataset: str  # a registered name, or the resolved path of the user's files
     seed: int
-    params: dict = field(default_factory=dict)  # the user's overrides; defaults come with the version
+    params: dict = field(default_factory=dict)  # the user's overrides; defaults come with the code
     versions: dict = field(default_factory=dict)
-    data_hash: str = ""  # content hash for datasets read from user files
+    data_hash: str = ""  # content hash of the loaded demonstrations
+    code: dict = field(default_factory=dict)  # source hash of each package the result depends on
 
     @property
     def key(self) -> str:
+        # what changes a result: the code (not its version string), the data, the protocol, the job
         ident = {
             "learner": self.learner, "params": self.params, "dataset": self.dataset, "seed": self.seed,
-            "versions": self.versions, "data": self.data_hash, "protocol": PROTOCOL,
+            "versions": self.versions, "data": self.data_hash, "code": self.code, "protocol": PROTOCOL,
         }
         return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:24]
 
@@ -48,13 +50,35 @@ class Job:
 
 
 # -- job list ------------------------------------------------------------------------------------
+def is_path_dataset(name: str) -> bool:
+    return name not in registry.datasets() and Path(name).exists()
+
+
+def canonical_dataset(name: str) -> str:
+    """The dataset's identity: its registered name, or its resolved path (so ``my_demos``,
+    ``my_demos/`` and ``/abs/my_demos`` are one dataset)."""
+    return Path(name).resolve().as_posix() if is_path_dataset(name) else name
+
+
+def short_dataset_name(dataset: str) -> str:
+    """What tables show for a dataset: registered names as they are, paths relative to the
+    working folder when below it, else their last component."""
+    if dataset in registry.datasets() or not dataset.startswith("/"):
+        return dataset
+    path = Path(dataset)
+    try:
+        return path.relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return path.name
+
+
 def expand_datasets(names: list[str]) -> list[str]:
-    """Dataset names with groups (``lasa/six``) expanded, paths kept, duplicates dropped."""
+    """Dataset names with groups (``lasa/six``) expanded, paths canonical, duplicates dropped."""
     regs = registry.datasets()
     out: list[str] = []
     for name in names:
-        if name not in regs and Path(name).exists():
-            members = [name]
+        if is_path_dataset(name):
+            members = [canonical_dataset(name)]
         else:
             target = regs.get(name)
             members = list(target) if isinstance(target, (list, tuple)) else [name]
@@ -67,7 +91,7 @@ def expand_datasets(names: list[str]) -> list[str]:
 def load_dataset(name: str):
     """A DemoSet by registered name or by path to the user's CSV/NPZ files."""
     regs = registry.datasets()
-    if name not in regs and Path(name).exists():
+    if is_path_dataset(name):
         from dsbench.loaders import load_path
 
         return load_path(name)
@@ -78,6 +102,8 @@ def load_dataset(name: str):
 
 
 def learner_versions(name: str) -> dict:
+    """{"dsbench": version, plugin name: its version} for the rows' provenance (the cache keys on
+    the code itself, ``learner_code``)."""
     from dsbench import __version__
     from dsbench.plugins import plugin_infos
 
@@ -89,12 +115,38 @@ def learner_versions(name: str) -> dict:
     return versions
 
 
+def _module_of(target) -> str:
+    return target.split(":", 1)[0] if isinstance(target, str) else getattr(target, "__module__", "dsbench")
+
+
+def learner_code(name: str) -> dict:
+    """Source hashes of what a job of this learner runs: dsbench (protocol, sim), the learner's
+    package and every package that provides an evaluator."""
+    evaluators = registry.evaluators()
+    modules = [_module_of(registry.learners().entry(name).target)]
+    modules += [_module_of(evaluators.entry(n).target) for n in evaluators.names()]
+    return provenance.code_hashes(*modules)
+
+
 def check_params(learner: str, params: dict) -> None:
+    """Refuse unknown names and bad values here, in the driver, rather than in every worker."""
     cls = registry.learners().get(learner)
     valid = set(cls._param_names())
     bad = sorted(set(params) - valid)
     if bad:
-        raise DsbenchError(f"learner {learner!r} has no parameter {', '.join(bad)} (valid: {', '.join(sorted(valid))})")
+        raise DsbenchError(f"learner {learner!r} has no parameter {', '.join(bad)} (valid: {', '.join(sorted(valid))}; "
+                           f"`dsbench learners --params` lists them)")
+    try:
+        cls.validate_params(params)
+    except DsbenchError as exc:
+        raise DsbenchError(f"{exc} (fix -p/-g {learner}.NAME=VALUE or the run file; "
+                           "`dsbench learners --params` lists defaults)") from None
+
+
+def check_seed(seed) -> None:
+    """Seeds feed numpy's and torch's generators, which take integers >= 0 only."""
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise DsbenchError(f"seed {seed!r} is not an integer >= 0 (pass -s 0, -s 1, ... or seeds = [0, 1] in the run file)")
 
 
 def make_jobs(learners: list[str], datasets: list[str], seeds: list[int],
@@ -112,67 +164,22 @@ def make_jobs(learners: list[str], datasets: list[str], seeds: list[int],
         param_sets[name] = [sets] if isinstance(sets, dict) else list(sets) or [{}]
         for one in param_sets[name]:
             check_params(name, one)
+    for seed in seeds:
+        check_seed(seed)
     names = expand_datasets(datasets)
     hashes = {}
     for name in names:
-        load_dataset(name)  # bad data stops the run here, with one line, before any job starts
-        if name not in registry.datasets():
-            from dsbench.loaders import content_hash
-
-            hashes[name] = content_hash(name)
+        # bad data stops the run here, with one line, before any job starts
+        hashes[name] = provenance.demos_fingerprint(load_dataset(name))
     jobs = []
     for learner in learners:
         versions = learner_versions(learner)
+        code = learner_code(learner)
         for one in param_sets[learner]:
             for dataset in names:
                 for seed in seeds:
-                    jobs.append(Job(learner, dataset, int(seed), dict(one), versions, hashes.get(dataset, "")))
+                    jobs.append(Job(learner, dataset, int(seed), dict(one), versions, hashes[dataset], code))
     return jobs
-
-
-# -- one job, wherever it runs --------------------------------------------------------------------
-def fit_and_evaluate(learner_name: str, params: dict, dataset: str, seed: int, evaluators=None):
-    """Fit one learner on one dataset and score it; returns (learner, demos, fit_s, metrics)."""
-    from dsbench.evaluation import Evaluation
-
-    demos = load_dataset(dataset)
-    cls = registry.learners().get(learner_name)
-    kwargs = dict(params)
-    if "seed" in cls._param_names() and "seed" not in kwargs:
-        kwargs["seed"] = seed
-    learner = cls(**kwargs)
-    t0 = time.perf_counter()
-    learner.fit(demos)
-    fit_s = time.perf_counter() - t0
-    evs = evaluators if evaluators is not None else {n: registry.evaluators().get(n) for n in registry.evaluators()}
-    metrics = Evaluation(learner, demos, seed=seed, fit_s=fit_s).run(evs)
-    return learner, demos, fit_s, metrics
-
-
-def execute(job: dict) -> dict:
-    """Run one job (a Job as a dict); never raises. The model comes back as bytes so that a
-    worker on another machine needs no shared disk."""
-    try:
-        learner, demos, fit_s, metrics = fit_and_evaluate(job["learner"], job["params"], job["dataset"], job["seed"])
-        with tempfile.TemporaryDirectory() as tmp:
-            path = learner.save(Path(tmp) / "model.npz")
-            model = path.read_bytes()
-        return {"status": "ok", "metrics": metrics, "fit_s": fit_s, "model_bytes": model,
-                "params_full": learner.get_params(), "units": list(demos.units), "n_demos": len(demos)}
-    except Exception as exc:  # the driver turns this into a failed row
-        return {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
-
-
-def warm_up() -> None:
-    """Pay imports and numba compilation (tslearn's DTW) before a worker's first job is timed."""
-    import numpy as np
-
-    from dsbench import metrics
-
-    warm = np.zeros((3, 2))
-    metrics.dtw(warm, warm)
-    metrics.frechet(warm, warm)
-    registry.registries()
 
 
 # -- the driver ----------------------------------------------------------------------------------
@@ -184,12 +191,27 @@ class RunSummary:
     failed: int = 0
     seconds: float = 0.0
     executor: str = "local"
+    cached_failed: int = 0  # of the ``cached``: stored failed rows, not rerun without --retry-failed
+
+    @property
+    def all_failed(self) -> int:
+        """Jobs of this run without an ok row: the run's exit status is 1 when there are any."""
+        return self.failed + self.cached_failed
+
+    @property
+    def rate(self) -> float:
+        """Jobs run (not cached) per minute."""
+        ran = self.ok + self.failed
+        return 60.0 * ran / self.seconds if self.seconds > 0 and ran else 0.0
 
     def line(self) -> str:
-        ran = self.ok + self.failed
-        rate = 60.0 * ran / self.seconds if self.seconds > 0 and ran else 0.0
-        return (f"{self.total} jobs: {self.ok} ok, {self.failed} failed, {self.cached} already done; "
-                f"{self.seconds:.1f} s, {rate:.2f} jobs/min ({self.executor} executor)")
+        text = (f"{self.total} jobs: {self.ok} ok, {self.failed} failed, {self.cached} already done; "
+                f"{self.seconds:.1f} s, {self.rate:.2f} jobs/min ({self.executor} executor)")
+        if self.all_failed:
+            stored = f", {self.cached_failed} of them from earlier runs" if self.cached_failed else ""
+            text += (f"; FAILED: {self.all_failed} of {self.total} jobs{stored} (their rows' error column says why; "
+                     "--retry-failed reruns them)")
+        return text
 
 
 def _row(job: Job, result: dict, duration: float, store: ResultsStore) -> dict:
@@ -197,6 +219,7 @@ def _row(job: Job, result: dict, duration: float, store: ResultsStore) -> dict:
         "key": job.key, "learner": job.learner, "params": json.dumps(job.params, sort_keys=True),
         "dataset": job.dataset, "seed": job.seed, "status": result["status"], "error": result.get("error", ""),
         "duration_s": duration, "protocol": PROTOCOL, "versions": json.dumps(job.versions, sort_keys=True),
+        "code": json.dumps(job.code, sort_keys=True), "data_hash": job.data_hash,
         "git": provenance.git_revision(), "machine": result.get("machine") or provenance.machine(),
         "date": provenance.now(), "model": "",
         "params_full": json.dumps(result.get("params_full", {}), sort_keys=True, default=str),
@@ -207,17 +230,18 @@ def _row(job: Job, result: dict, duration: float, store: ResultsStore) -> dict:
         row[f"{name}_std"] = m["std"]
     row["values"] = json.dumps({n: m["values"] for n, m in metrics.items()})
     row["units"] = json.dumps({n: m["unit"] for n, m in metrics.items()})
+    # per-run records of the UR5e tasks (start, condition, outcome, reason, errors): why runs failed
+    row["runs"] = json.dumps((result.get("details") or {}).get("runs", []))
     if result.get("model_bytes"):
         row["model"] = str(store.store_model(result["model_bytes"]).relative_to(store.root))
     return row
 
 
-def run_jobs(jobs: list[Job], store: ResultsStore, *, executor=None, workers: int = 1, timeout: float = DEFAULT_TIMEOUT,
+def run_jobs(jobs: list[Job], store: ResultsStore, *, executor, timeout: float = DEFAULT_TIMEOUT,
              retry_failed: bool = False, progress: bool = True, on_row=None) -> RunSummary:
-    """Run the jobs not yet in ``store``; one row per job, written as each finishes."""
-    from tqdm import tqdm
-
-    from dsbench.executors.local import LocalExecutor
+    """Run the jobs not yet in ``store`` on ``executor`` (:func:`dsbench.executors.make_executor`);
+    one row per job, written as each finishes."""
+    from dsbench.progress import job_bar
 
     store.ensure()
     summary = RunSummary(total=len(jobs))
@@ -226,14 +250,14 @@ def run_jobs(jobs: list[Job], store: ResultsStore, *, executor=None, workers: in
         status = store.status(job.key)
         if status == "ok" or (status is not None and not retry_failed):
             summary.cached += 1
+            summary.cached_failed += status != "ok"
         else:
             todo.append(job)
     t_start = time.perf_counter()
-    executor = executor or LocalExecutor(workers=workers)
     summary.executor = executor.name
     attempts: dict[str, int] = {}
     pending = list(todo)
-    bar = tqdm(total=len(todo), disable=not progress or None, unit="job", dynamic_ncols=True)
+    bar = job_bar(len(todo), enabled=progress)
     try:
         while pending or executor.busy():
             while pending and executor.busy() < executor.capacity:

@@ -82,7 +82,7 @@ def parse_grid(items: list[str] | None, learners: list[str]) -> dict[str, dict[s
     for item in items or []:
         learner, name, value = _split(item, learners, "-g")
         parsed = _value(value) if value.startswith("[") else [_value(v) for v in value.split(",")]
-        if not isinstance(parsed, list) or not parsed:
+        if not isinstance(parsed, list) or not parsed or "" in parsed:  # `-g X=` or `-g X=1,,2`
             raise DsbenchError(f"-g {item!r}: give one or more values, e.g. {learner}.{name}=1,2,3")
         out.setdefault(learner, {})[name] = parsed
     return out
@@ -129,9 +129,9 @@ def build(args_learners, args_datasets, args_seeds, args_params, args_grid, run_
     for name in args_learners or []:
         if name not in sweep.learners:
             sweep.learners.append(name)
-    if not sweep.learners:
-        sweep.learners = list(default_learners)
     sweep.datasets += [d for d in args_datasets or [] if d not in sweep.datasets]
+    if not sweep.learners:  # a callable picks the defaults for the datasets (some learners apply to some data only)
+        sweep.learners = list(default_learners(sweep.datasets) if callable(default_learners) else default_learners)
     sweep.seeds += [s for s in args_seeds or [] if s not in sweep.seeds]
     sweep.seeds = sweep.seeds or [0]
     if not sweep.datasets:

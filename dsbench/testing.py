@@ -1,22 +1,32 @@
-"""Conformance suite for learner plugins: ``check_learner(LearnerClass, **params)``.
+"""Test helpers for plugins: the learner conformance suite and stand-ins for robot-side tests.
 
-Every plugin's tests call it; a third-party author can too. It trains on a small synthetic
-2-D demo set (or the one given) and asserts the contract of dsbench.learner with messages that
-say what broke.
+``check_learner(LearnerClass, **params)``: every plugin's tests call it; a third-party author can
+too. It trains on a small synthetic 2-D demo set (or the one given) and asserts the contract of
+dsbench.learner with messages that say what broke.
+
+``KinematicArm`` and ``LinearPolicy``: a Robot and a policy light enough for control-loop and
+hardware-runner tests (no physics, no PyBullet).
 """
 
 from __future__ import annotations
 
 import inspect
 import json
+import math
+import os
+import signal
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 
+from dsbench import registry
 from dsbench.data import DemoSet, demo_set
-from dsbench.errors import ModelFileError, NotFittedError
+from dsbench.errors import DsbenchError, ModelFileError, NotFittedError
 from dsbench.learner import Learner, load_model, read_model_file
+from dsbench.robot import Robot, SafetyStatus, rotations
 
 
 def toy_demos(n_demos: int = 3, samples: int = 150, seed: int = 0) -> DemoSet:
@@ -46,6 +56,11 @@ def check_learner(cls, demos: DemoSet | None = None, *, check_convergence: bool 
     for p in list(sig.parameters.values())[1:]:
         assert p.kind == p.KEYWORD_ONLY, f"{name}.__init__ parameter {p.name!r} must be keyword-only"
         assert p.default is not p.empty, f"{name}.__init__ parameter {p.name!r} needs a default"
+    registered = registered_names(cls)
+    if registered:  # model files record cls.name, and load_model looks that name up
+        assert cls.name in registered, (
+            f"{name}.name is {cls.name!r} but it is registered as {registered[0]!r}: set name = {registered[0]!r} "
+            f"in the class, or its model files cannot be loaded")
     learner = cls(**params)
     got = learner.get_params()
     for key, value in params.items():
@@ -103,14 +118,10 @@ def check_learner(cls, demos: DemoSet | None = None, *, check_convergence: bool 
         assert all(isinstance(v, np.ndarray) and v.dtype != object for v in state.values())
         loaded = cls.load(path)
         assert np.array_equal(loaded.predict(batch), out), f"{name}: a loaded model does not predict bit-identically"
-        if learner.name:
-            try:
-                via_registry = load_model(path)
-            except ModelFileError as exc:
-                if "unknown learner" not in str(exc):
-                    raise
-            else:
-                assert np.array_equal(via_registry.predict(batch), out)
+        if registered:
+            via_registry = load_model(path)
+            assert type(via_registry) is cls and np.array_equal(via_registry.predict(batch), out), \
+                f"{name}: a model file loaded through the registry does not predict bit-identically"
         path.write_bytes(b"not a model")
         try:
             cls.load(path)
@@ -135,3 +146,135 @@ def check_learner(cls, demos: DemoSet | None = None, *, check_convergence: bool 
         assert np.all(dist <= 0.01 * demos.workspace_size), \
             f"{name}: reproductions end {dist.max():.3g} {demos.units[0]} from the goal after 5x the demo length"
     return learner
+
+
+def registered_names(cls) -> list[str]:
+    """The names the installed plugins register ``cls`` under (empty for a class no plugin registers)."""
+    reg = registry.learners()
+    names = []
+    for n in reg.names():
+        target = reg.entry(n).target
+        if isinstance(target, str) and target.split(":", 1)[0] in sys.modules:  # cls's module: resolving is free
+            try:
+                target = reg.get(n)
+            except DsbenchError:
+                continue
+        if target is cls:
+            names.append(n)
+    return names
+
+
+# -- robot-side stand-ins ---------------------------------------------------------------------------
+class LinearPolicy:
+    """xd = A x with ``dim_`` set: a stand-in learner for loops whose certificate is not under test."""
+
+    def __init__(self, A):
+        self.A = np.asarray(A, dtype=float)
+        self.dim_ = self.A.shape[0]
+
+    def predict(self, x):
+        return np.asarray(x) @ self.A.T
+
+
+class KinematicArm(Robot):
+    """A Robot whose TCP follows speed_l exactly, with the arm's acceleration ramp; it can be told to
+    misbehave at control cycle k.
+
+    ``faults``: {cycle: kind}, kind one of ``protective_stop``, ``raise`` (reading the state fails),
+    ``nan_state``, ``slow`` (reading the state takes ``slow_s``), ``sigterm``. ``on_wait(cycle)`` runs
+    after each period. ``calls`` records ("speed_l", cycle, twist), ("stop", cycle) and ("wait", cycle).
+    """
+
+    def __init__(self, pose, *, faults=None, on_wait=None, slow_s=0.03, period=Robot.period):
+        self.pose0 = np.asarray(pose, dtype=float)
+        self.faults = dict(faults or {})
+        self.on_wait = on_wait
+        self.slow_s = slow_s
+        self.period = period
+        self.gripper = "open"
+        self._on = False
+
+    @property
+    def connected(self):
+        return self._on
+
+    def connect(self):
+        if self._on:
+            return
+        self._on, self.k = True, 0
+        self.pose = self.pose0.copy()  # read back as given until the arm moves
+        self.twist, self.target, self.acc = np.zeros(6), np.zeros(6), 1.0
+        self.status = SafetyStatus.NORMAL
+        self.calls = []
+
+    def disconnect(self):
+        self._on = False
+
+    def time(self):
+        return self.k * self.period
+
+    def tcp_pose(self):
+        kind = self.faults.get(self.k)
+        if kind == "raise":
+            raise RuntimeError("RTDE receive interface lost the connection")
+        if kind == "slow":
+            time.sleep(self.slow_s)
+        if kind == "sigterm":
+            os.kill(os.getpid(), signal.SIGTERM)
+        pose = self.pose.copy()
+        if kind == "nan_state":
+            pose[1] = math.nan
+        return pose
+
+    def tcp_speed(self):
+        return self.twist.copy()
+
+    def joint_positions(self):
+        return np.zeros(6)
+
+    def joint_velocities(self):
+        return np.zeros(6)
+
+    def safety_status(self):
+        return self.status
+
+    def speed_l(self, xd, acceleration=0.5):
+        self.calls.append(("speed_l", self.k, np.array(xd, dtype=float)))
+        self.target, self.acc = np.array(xd, dtype=float), acceleration
+
+    def servo_l(self, pose, *, lookahead_time=0.1):
+        raise NotImplementedError("KinematicArm follows speed_l only")
+
+    def stop(self, acceleration=2.0):
+        self.calls.append(("stop", self.k))
+        self.target, self.acc = np.zeros(6), acceleration
+
+    def unlock_protective_stop(self):
+        self.status = SafetyStatus.NORMAL
+
+    def gripper_open(self):
+        self.gripper = "open"
+
+    def gripper_close(self):
+        self.gripper = "closed"
+
+    def wait_period(self):
+        self.calls.append(("wait", self.k))
+        if self.status is SafetyStatus.NORMAL:
+            step = self.acc * self.period
+            for part in (slice(0, 3), slice(3, 6)):
+                d = self.target[part] - self.twist[part]
+                n = np.linalg.norm(d)
+                self.twist[part] += d if n <= step else d * step / n
+        else:  # a stopped arm does not move
+            self.twist[:] = 0.0
+        m = rotations.pose_to_matrix(self.pose)
+        m[:3, 3] += self.twist[:3] * self.period
+        m[:3, :3] = rotations.rotvec_to_matrix(self.twist[3:] * self.period) @ m[:3, :3]
+        self.pose = rotations.matrix_to_pose(m)
+        if self.faults.get(self.k) == "protective_stop":
+            self.status = SafetyStatus.PROTECTIVE_STOP
+            self.twist[:] = 0.0
+        self.k += 1
+        if self.on_wait is not None:
+            self.on_wait(self.k)

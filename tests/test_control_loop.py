@@ -6,87 +6,8 @@ import pytest
 from dsbench.control import ControlLoop, FilterConfig, Limits, SafetyHook, SafetyStop, TargetEstimator
 from dsbench.control.loop import COLUMNS
 from dsbench.pose import PosePolicy
-from dsbench.robot import Robot, SafetyStatus, rotations
-
-
-class KinematicArm(Robot):
-    """A Robot whose TCP follows speedL exactly (acceleration ramp as on the arm): no physics, no pybullet."""
-
-    def __init__(self, pose):
-        self.pose0 = np.asarray(pose, dtype=float)
-        self._on = False
-        self.gripper = "open"
-
-    @property
-    def connected(self):
-        return self._on
-
-    def connect(self):
-        self._on, self.k = True, 0
-        self.R = rotations.rotvec_to_matrix(self.pose0[3:])
-        self.p = self.pose0[:3].copy()
-        self.twist = np.zeros(6)
-        self.target = np.zeros(6)
-        self.acc = 1.0
-
-    def disconnect(self):
-        self._on = False
-
-    def time(self):
-        return self.k * self.period
-
-    def tcp_pose(self):
-        return np.concatenate([self.p, rotations.matrix_to_rotvec(self.R)])
-
-    def tcp_speed(self):
-        return self.twist.copy()
-
-    def joint_positions(self):
-        return np.zeros(6)
-
-    def joint_velocities(self):
-        return np.zeros(6)
-
-    def safety_status(self):
-        return SafetyStatus.NORMAL
-
-    def speed_l(self, xd, acceleration=0.5):
-        self.target = np.array(xd, dtype=float)
-        self.acc = acceleration
-
-    def servo_l(self, pose, *, lookahead_time=0.1):
-        raise NotImplementedError
-
-    def stop(self, acceleration=2.0):
-        self.speed_l(np.zeros(6), acceleration)
-
-    def unlock_protective_stop(self):
-        pass
-
-    def gripper_open(self):
-        self.gripper = "open"
-
-    def gripper_close(self):
-        self.gripper = "closed"
-
-    def wait_period(self):
-        step = self.acc * self.period
-        for part in (slice(0, 3), slice(3, 6)):
-            delta = self.target[part] - self.twist[part]
-            n = np.linalg.norm(delta)
-            self.twist[part] += delta if n <= step else delta * step / n
-        self.p = self.p + self.twist[:3] * self.period
-        self.R = rotations.rotvec_to_matrix(self.twist[3:] * self.period) @ self.R
-        self.k += 1
-
-
-class Fixed:
-    def __init__(self, A):
-        self.A = np.asarray(A, dtype=float)
-        self.dim_ = self.A.shape[0]
-
-    def predict(self, x):
-        return np.asarray(x) @ self.A.T
+from dsbench.robot import rotations
+from dsbench.testing import KinematicArm, LinearPolicy
 
 
 class Moving:
@@ -122,7 +43,7 @@ def test_loop_tracks_a_moving_goal_with_the_filtered_feedforward():
     errors = {}
     for ff in (True, False):
         arm = KinematicArm(start_near(target.pose(0)))
-        policy = PosePolicy(Fixed(-2.0 * np.eye(6)))
+        policy = PosePolicy(LinearPolicy(-2.0 * np.eye(6)))
         if not ff:
             policy.feedforward = lambda p, pg, v, w: np.zeros(6)
         with arm:
@@ -139,7 +60,7 @@ def test_commands_respect_the_speed_and_acceleration_limits():
     target = Moving()
     arm = KinematicArm(start_near(target.pose(0), offset=(0.4, 0.2, 0.0), turn=(0.0, 1.2, 0.0)))
     with arm:
-        trace = ControlLoop(arm, PosePolicy(Fixed(-3.0 * np.eye(6))), target, limits=limits).run(3.0)
+        trace = ControlLoop(arm, PosePolicy(LinearPolicy(-3.0 * np.eye(6))), target, limits=limits).run(3.0)
     cmd = trace.command
     assert np.max(np.linalg.norm(cmd[:, :3], axis=1)) == pytest.approx(0.1, rel=1e-9)
     assert np.max(np.linalg.norm(cmd[:, 3:], axis=1)) == pytest.approx(0.3, rel=1e-9)
@@ -153,7 +74,7 @@ def test_gripper_closes_once_inside_the_grasp_tolerance_and_events_are_reported(
     arm = KinematicArm(start_near(target.pose(0)))
     heard = []
     with arm:
-        loop = ControlLoop(arm, PosePolicy(Fixed(-2.0 * np.eye(3))), target, close_gripper=True,
+        loop = ControlLoop(arm, PosePolicy(LinearPolicy(-2.0 * np.eye(3))), target, close_gripper=True,
                            grasp_tolerance=(0.004, math.radians(2.5)), on_event=lambda n, c: heard.append((n, c.t)))
         trace = loop.run(5.0, stop=lambda c: c.gripper_closed)
     assert arm.gripper == "closed" and trace.outcome == "stopped"
@@ -174,7 +95,7 @@ def test_a_safety_hook_can_stop_the_run_and_the_reason_is_recorded():
     target = Moving(v=(0.1, 0.0, 0.0))
     arm = KinematicArm(start_near(target.pose(0), offset=(0.0, 0.0, 0.0), turn=(0, 0, 0)))
     with arm:
-        loop = ControlLoop(arm, PosePolicy(Fixed(-2.0 * np.eye(3))), target,
+        loop = ControlLoop(arm, PosePolicy(LinearPolicy(-2.0 * np.eye(3))), target,
                            hooks=[*Limits().hooks(arm.period), Box()])
         trace = loop.run(5.0)
     assert trace.outcome == "safety_stop: left the workspace box"
@@ -191,7 +112,7 @@ def test_recording_is_a_ur_rtde_style_csv_that_loads_as_a_demo(tmp_path):
     target = Moving()
     arm = KinematicArm(start_near(target.pose(0)))
     with arm:
-        trace = ControlLoop(arm, PosePolicy(Fixed(-3.0 * np.eye(6))), target).run(4.0)
+        trace = ControlLoop(arm, PosePolicy(LinearPolicy(-3.0 * np.eye(6))), target).run(4.0)
     path = trace.write_csv(tmp_path / "run.csv")
     header = path.read_text().splitlines()[0].split(",")
     assert header == COLUMNS and header[:7] == ["timestamp", *[f"actual_q_{i}" for i in range(6)]]
@@ -237,7 +158,7 @@ def test_a_target_displacement_does_not_kick_the_command():
     target = Moving(jump_at=1.0, jump=(0.0, 0.08, 0.0))
     arm = KinematicArm(start_near(target.pose(0), offset=(0.1, 0.0, 0.0)))
     with arm:
-        trace = ControlLoop(arm, PosePolicy(Fixed(-2.0 * np.eye(6))), target).run(4.0)
+        trace = ControlLoop(arm, PosePolicy(LinearPolicy(-2.0 * np.eye(6))), target).run(4.0)
     assert trace.target_jumps == 1
     speed = np.linalg.norm(trace.command[:, :3], axis=1)
     after = trace.t >= 1.0

@@ -47,13 +47,13 @@ def test_folder_and_npz(tmp_path):
 
 
 BAD = {
-    "nan": ("t,x0,x1\n0,1,1\n0.1,nan,0.5\n0.2,0,0\n", "non-finite value", "sample 1"),
-    "non-increasing time": ("t,x0,x1\n0,1,1\n0.1,0.5,0.5\n0.1,0,0\n", "not strictly increasing", "sample 2"),
+    "nan": ("t,x0,x1\n0,1,1\n0.1,nan,0.5\n0.2,0,0\n", "non-finite value (nan)", "sample 1 (file line 3)"),
+    "non-increasing time": ("t,x0,x1\n0,1,1\n0.1,0.5,0.5\n0.1,0,0\n", "t=0.1 after 0.1", "sample 2 (file line 4)"),
     "too short": ("t,x0,x1\n0,0,0\n", "at least 2", "b.csv"),
-    "not at goal": (None, "from its goal", "b.csv"),
+    "not at goal": (None, "b.csv ends 50 m from the goal", "b.csv"),
     "missing column": ("t,x0,x2\n0,1,1\n0.1,0,0\n", "missing column 'x1'", "b.csv"),
     "no time": ("x0,x1\n1,1\n0,0\n", "missing column 't'", "b.csv"),
-    "text value": ("t,x0,x1\n0,1,1\n0.1,abc,0\n", "not a number", "line 3"),
+    "text value": ("t,x0,x1\n0,1,1\n0.1,abc,0\n", "not a number ('abc')", "sample 1 (file line 3), column 'x0'"),
     "unreadable": (b"\xff\xfe\x00\x81garbage\x00", "unreadable", "b.csv"),
 }
 
@@ -74,6 +74,7 @@ def test_bad_csv_gives_one_clear_error(tmp_path, case):
         load_path(tmp_path, goal=[0.0, 0.0] if case == "not at goal" else None)
     msg = str(info.value)
     assert expected in msg and where in msg and "\n" not in msg
+    assert "np." not in msg and "a.csv" not in msg  # plain numbers; the good file is not blamed
 
 
 def test_ragged_and_mixed_dimensions(tmp_path):

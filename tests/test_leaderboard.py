@@ -46,7 +46,7 @@ def test_per_dataset_and_formats(results):
     assert "| **b** |" in md and "Made by `dsbench x`." in md and "## dtw per dataset" in md
     assert "2.00 ± 0.000 (2)" in md
     csv = render(results, "csv", metrics=("dtw",))
-    assert csv.splitlines()[0].startswith("entry,jobs,failed,dtw,dtw_std")
+    assert csv.splitlines()[0].startswith("entry,jobs,failed,seeds,dtw,dtw_std")
     html = render(results, "html", metrics=("dtw",))
     assert html.startswith("<!doctype html>") and "<td>b</td>" in html
 

@@ -138,3 +138,54 @@ def register_commands(cli):
     assert "extras 0.3.1" in res.stdout and "runners: echo-robot" in res.stdout and "evaluators: n_demos" in res.stdout
     assert "commands: hello" in res.stdout
     assert "echo-robot" in cli("runners", env=env).stdout
+
+
+NOT_A_LEARNER = '''
+from dsbench.hookspecs import hookimpl
+
+
+class Imposter:
+    """Looks like a learner, does not subclass dsbench.Learner."""
+
+    name = "imposter"
+
+    def fit(self, demos):
+        return self
+
+
+@hookimpl
+def register_learners(register):
+    register("imposter", Imposter)
+    register("lazy-imposter", "dsbench_imposter:Imposter")
+    register("missing", "dsbench_imposter_gone:Learner")
+'''
+
+
+def test_a_learner_that_is_not_a_Learner_is_one_line_naming_plugin_and_class(cli, tmp_path, toy_dataset):
+    root = make_package(tmp_path / "site", name="dsbench_imposter", source=NOT_A_LEARNER, ep_name="imposter")
+    env = {"PYTHONPATH": str(root)}
+    for name, what in (("imposter", "class dsbench_imposter.Imposter, which does not subclass dsbench.Learner"),
+                       ("lazy-imposter", "class dsbench_imposter.Imposter, which does not subclass dsbench.Learner"),
+                       ("missing", "'dsbench_imposter_gone:Learner', which cannot be imported (ModuleNotFoundError")):
+        res = cli("run", "-l", name, "-d", toy_dataset, "--results", tmp_path / "r", "-q", env=env)
+        assert res.returncode == 2, res.stderr
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+        assert f"plugin 'imposter' registers learner {name!r} as {what}" in lines[0]
+        assert "DSBENCH_BLOCK_PLUGINS=imposter" in lines[0]
+        assert not (tmp_path / "r" / "rows").exists() or not any((tmp_path / "r" / "rows").iterdir())
+    # `dsbench plugins` flags the plugin (the object is checked at registration) and lists the rest
+    res = cli("plugins", env=env)
+    assert res.returncode == 0
+    assert "FAILED TO LOAD: learner 'imposter' is class dsbench_imposter.Imposter, which does not subclass" in res.stdout
+    assert "linear" in cli("learners", env=env).stdout
+
+
+def test_registry_builds_from_the_plugin_manager_it_sees():
+    # plugins.reset() alone (no registry.reset()) gives registries built from the new manager
+    pm = plugins.get_plugin_manager()
+    assert "linear" in registry.learners()
+    plugins.reset()
+    assert plugins.get_plugin_manager() is not pm
+    assert registry.learners().entry("linear").plugin == "dsbench.builtin.learners"
+    assert plugins.plugin_infos()["dsbench.builtin.learners"].registers["learners"] == ["linear"]

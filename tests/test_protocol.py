@@ -28,10 +28,10 @@ class Exact(Learner):
         return self
 
     def predict(self, x):
-        return self.gain * self._check_input(x) @ A.T
+        return self.gain * self.check_input(x) @ A.T
 
     def lyapunov(self, x):
-        x = self._check_input(x)
+        x = self.check_input(x)
         return (x * x).sum(1)
 
     def state_dict(self):
@@ -112,7 +112,7 @@ def test_certificate_check_catches_a_false_certificate():
 
     class Liar(Exact):
         def lyapunov(self, x):
-            x = self._check_input(x)
+            x = self.check_input(x)
             return (x * x).sum(1) * (2 + np.sin(x[:, 0]))  # positive but not decreasing along f
 
     assert check_certificate(Exact().fit(demos), demos).ok

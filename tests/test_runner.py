@@ -33,8 +33,9 @@ def test_third_party_learner_is_scored_and_failures_become_rows(cli, env, tmp_pa
     results = tmp_path / "res"
     res = cli("run", "-l", "decay", "-l", "sleepy", "-l", "boom", "-d", toy_dataset, "--results", results,
               "--timeout", "20", "-q", env=env)
-    assert res.returncode == 0, res.stderr
-    assert "3 jobs: 1 ok, 2 failed" in res.stdout
+    assert res.returncode == 1, res.stderr  # a failed job fails the run; the last line says how many
+    assert "3 jobs: 1 ok, 2 failed" in res.stdout and res.stdout.strip().splitlines()[-1].endswith(
+        "FAILED: 2 of 3 jobs (their rows' error column says why; --retry-failed reruns them)")
     df = rows(results).set_index("learner")
     assert df.loc["decay", "status"] == "ok" and df.loc["decay", "convergence"] == 1.0
     assert df.loc["decay", "dtw"] > 0 and np.isfinite(df.loc["decay", "rmse"])
@@ -80,6 +81,7 @@ def test_sigkill_midway_then_resume_gives_the_rows_of_an_uninterrupted_run(env, 
 
 
 def test_in_process_runner_matches_the_protocol(tmp_path, toy_dataset):
+    from dsbench.executors.local import LocalExecutor
     from dsbench.runner import make_jobs, run_jobs
     from dsbench.evaluation import Evaluation, EVALUATORS
     from dsbench.baseline import LinearDS
@@ -87,13 +89,20 @@ def test_in_process_runner_matches_the_protocol(tmp_path, toy_dataset):
 
     store = ResultsStore(tmp_path / "r")
     jobs = make_jobs(["linear"], [str(toy_dataset)], [0])
-    summary = run_jobs(jobs, store, workers=1, timeout=300, progress=False)
+    summary = run_jobs(jobs, store, executor=LocalExecutor(1), timeout=300, progress=False)
     assert summary.ok == 1
     row = store.load().iloc[0]
     demos = load_path(toy_dataset)
     expected = Evaluation(LinearDS().fit(demos), demos).run({"dtw": EVALUATORS["dtw"], "rmse": EVALUATORS["rmse"]})
     assert row["dtw"] == pytest.approx(expected["dtw"]["mean"], rel=1e-9)
     assert row["rmse_std"] == pytest.approx(expected["rmse"]["std"], rel=1e-9)
-    # a changed dataset file is a different job (the content hash is in the cache key)
-    (toy_dataset / "demo0.csv").write_text((toy_dataset / "demo0.csv").read_text().replace("t,x0,x1", "t,x0,x1 "))
-    assert make_jobs(["linear"], [str(toy_dataset)], [0])[0].key != jobs[0].key
+    # a changed dataset file is a different job (the data's content hash is in the cache key) ...
+    lines = (toy_dataset / "demo0.csv").read_text().splitlines()
+    t, x0, x1 = lines[5].split(",")
+    lines[5] = ",".join([t, repr(float(x0) + 0.5), x1])
+    (toy_dataset / "demo0.csv").write_text("\n".join(lines) + "\n")
+    changed = make_jobs(["linear"], [str(toy_dataset)], [0])[0].key
+    assert changed != jobs[0].key
+    # ... while a cosmetic edit that leaves the data as it was is not
+    (toy_dataset / "demo0.csv").write_text((toy_dataset / "demo0.csv").read_text().replace("t,x0,x1", "t, x0, x1"))
+    assert make_jobs(["linear"], [str(toy_dataset)], [0])[0].key == changed

@@ -112,7 +112,7 @@ def test_recording_errors_name_the_file_and_column(tmp_path):
     df2 = df.astype({"actual_TCP_pose_1": object})
     df2.loc[7, "actual_TCP_pose_1"] = "oops"
     df2.to_csv(text, index=False)
-    with pytest.raises(DataError, match=r"text.csv: row 9, column 'actual_TCP_pose_1': not a number"):
+    with pytest.raises(DataError, match=r"text.csv: sample 7 \(file line 9\), column 'actual_TCP_pose_1': not a number"):
         datasets.load_recordings(text)
     back = tmp_path / "back.csv"
     df3 = df.copy()

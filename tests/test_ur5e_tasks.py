@@ -40,7 +40,9 @@ def test_the_eight_starts_are_documented_reachable_and_spread():
 def test_linear_grasps_from_every_start_after_the_displacement(policies, start):
     r = tasks.run("ur5e/grasp", policies["ur5e/grasp"], start, condition=tasks.CONDITIONS["ur5e/grasp"][1])
     assert_clean_success(r)
-    assert r.time_to_success > tasks.PERTURB_AT and r.trace.target_jumps == 1
+    # the push is continuous (never a jump for the goal filter) and was made, not withheld
+    assert r.time_to_success > tasks.PERTURB_AT and r.trace.target_jumps == 0
+    assert r.perturbation.startswith("pushed") and r.outcome == "success", r.perturbation
     assert r.trace.events["gripper_close"] < r.time_to_success
 
 
@@ -107,7 +109,8 @@ class Outward:
 
 def test_a_policy_that_drives_the_arm_into_a_singularity_is_stopped_before_any_violation():
     r = tasks.run("ur5e/docking", PosePolicy(Outward()), 0, time_limit=10.0)
-    assert r.outcome.startswith("safety_stop: heading into a singularity"), r.line()
+    assert r.outcome == "guard_stop" and r.reason.startswith("heading into a singularity"), r.line()
+    assert r.trace.outcome.startswith("safety_stop: heading into a singularity")
     assert r.joint_violations == 0 and r.speed_violations == 0, r.line()
     assert not r.success
     # the tripping cycle is recorded, with nothing commanded

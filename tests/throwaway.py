@@ -36,10 +36,10 @@ class Decay(Learner):
         return self
 
     def predict(self, x):
-        return -self.rate * self._check_input(x)
+        return -self.rate * self.check_input(x)
 
     def lyapunov(self, x):
-        x = self._check_input(x)
+        x = self.check_input(x)
         return (x * x).sum(axis=1)
 
     def state_dict(self):

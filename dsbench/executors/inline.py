@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 from dataclasses import asdict
 
+from dsbench.worker import execute
+
 
 class InlineExecutor:
     name = "inline"
@@ -17,8 +19,6 @@ class InlineExecutor:
         return len(self._done)
 
     def submit(self, job, timeout: float) -> None:
-        from dsbench.runner import execute
-
         t0 = time.monotonic()
         self._done.append((job, execute(asdict(job)), time.monotonic() - t0))
 

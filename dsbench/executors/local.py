@@ -9,13 +9,12 @@ import time
 from dataclasses import asdict
 
 from dsbench.errors import DsbenchError
+from dsbench.worker import execute, warm_up
 
 STARTUP_TIMEOUT = 300.0  # imports and numba compilation of a fresh worker, not charged to a job
 
 
 def _serve(conn) -> None:
-    from dsbench.runner import execute, warm_up
-
     warm_up()
     conn.send("ready")
     while True:

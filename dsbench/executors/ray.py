@@ -11,13 +11,12 @@ from __future__ import annotations
 import time
 from dataclasses import asdict
 
+from dsbench import provenance
 from dsbench.errors import DsbenchError
+from dsbench.worker import execute, warm_up
 
 
 def _remote_execute(job: dict) -> dict:
-    from dsbench import provenance
-    from dsbench.runner import execute, warm_up
-
     warm_up()
     result = execute(job)
     result["machine"] = provenance.machine()

@@ -9,6 +9,7 @@ import pandas as pd
 
 from dsbench import registry
 from dsbench.errors import DsbenchError
+from dsbench.executors import make_executor
 from dsbench.learner import load_model
 from dsbench.results import ResultsStore
 from dsbench.runner import make_jobs, run_jobs
@@ -51,8 +52,8 @@ class FigureContext:
             raise DsbenchError(f"{self.figure or 'this figure'} needs {len(missing)} results missing from "
                                f"{store.root} (first: {missing[0].label()}); run without --no-train")
         if missing:
-            executor = self.executor() if self.executor else None
-            run_jobs(missing, store, executor=executor, workers=self.workers, progress=self.progress, retry_failed=True)
+            executor = self.executor() if self.executor else make_executor("local", workers=self.workers)
+            run_jobs(missing, store, executor=executor, progress=self.progress, retry_failed=True)
         frames = []
         for job in jobs:
             path = store.rows_dir / f"{job.key}.parquet"

@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 
 from dsbench.figures.context import FigureContext
-from dsbench.learner import atomic_write
+from dsbench.files import atomic_write
 
 
 def _write_bytes(path: Path, data: bytes) -> None:

@@ -24,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dsbench.data import DemoSet, demo_set
+from dsbench.data import DemoSet, at_sample, demo_set, finite_difference_velocity, plain
 from dsbench.errors import DataError
+from dsbench.files import read_csv
 from dsbench.robot import rotations
 from dsbench.ur5e.recording import GOAL_COLUMNS, TCP_COLUMNS
 
@@ -33,16 +34,31 @@ DATA_DIR = Path(__file__).resolve().parents[2] / "datasets" / "ur5e"
 DECIMATE = 5
 
 
+def is_recording(path) -> bool:
+    """Whether a file is a CSV in ur_rtde's recording layout, told by its header (a timestamp column, no t)."""
+    path = Path(path)
+    if path.suffix.lower() != ".csv":
+        return False
+    try:
+        with path.open(encoding="utf-8-sig", errors="replace") as fh:
+            header = [c.strip().strip('"') for c in fh.readline().split(",")]
+    except OSError:
+        return False  # the reader that follows says why
+    return "timestamp" in header and "t" not in header
+
+
 def read_recording(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """(timestamps (T,), TCP poses (T, 6), goal poses (T, 6) or None) from one CSV."""
+    return _read_recording(path)[:3]
+
+
+def _read_recording(path):
+    """read_recording's arrays and each row's file line (for messages)."""
     import pandas as pd
 
     path = Path(path)
-    try:
-        df = pd.read_csv(path, skipinitialspace=True)
-    except (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        raise DataError(f"{path}: unreadable CSV ({type(exc).__name__}: {str(exc).strip()})") from None
-    df.columns = [str(c).strip() for c in df.columns]
+    df = read_csv(path)
+    lines = df.index.to_numpy()
     missing = [c for c in ["timestamp", *TCP_COLUMNS] if c not in df.columns]
     if missing:
         raise DataError(f"{path}: missing column {missing[0]!r} (a ur_rtde recording has timestamp and "
@@ -59,7 +75,8 @@ def read_recording(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
                 bad = pd.to_numeric(df[c], errors="coerce").isna() & df[c].notna()
                 if bad.any():
                     row = int(np.argmax(bad.to_numpy()))
-                    raise DataError(f"{path}: row {row + 2}, column {c!r}: not a number ({df[c].iloc[row]!r})") from None
+                    raise DataError(f"{path}: {at_sample(row, lines)}, column {c!r}: "
+                                    f"not a number ({str(df[c].iloc[row])!r})") from None
             raise
 
     t = numeric(["timestamp"])[:, 0]
@@ -68,8 +85,8 @@ def read_recording(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     for name, arr in (("timestamp", t), ("actual_TCP_pose", tcp), ("goal_TCP_pose", goal)):
         if arr is not None and not np.all(np.isfinite(arr)):
             row = int(np.argwhere(~np.isfinite(arr))[0][0])
-            raise DataError(f"{path}: row {row + 2}, {name}: missing or non-finite value")
-    return t, tcp, goal
+            raise DataError(f"{path}: {at_sample(row, lines)}, {name}: missing or non-finite value")
+    return t, tcp, goal, lines
 
 
 def to_goal_frame(tcp: np.ndarray, goal: np.ndarray, *, pose: bool) -> np.ndarray:
@@ -93,7 +110,7 @@ def mean_pose(poses: np.ndarray) -> np.ndarray:
 def recording_files(path) -> list[Path]:
     path = Path(path)
     if path.is_dir():
-        files = sorted(path.glob("*.csv"))
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() == ".csv")
         if not files:
             raise DataError(f"{path}: folder holds no .csv recordings")
         return files
@@ -108,27 +125,35 @@ def load_recordings(path, *, name: str | None = None, pose: bool = False, goal=N
     if decimate < 1:
         raise DataError(f"decimate must be at least 1, got {decimate}")
     files = recording_files(path)
-    tables = [read_recording(f) for f in files]
+    tables = [_read_recording(f) for f in files]
     if goal is not None:
         goal = np.asarray(goal, dtype=float).reshape(-1)
         if goal.shape != (6,):
             raise DataError(f"{path}: goal must be a UR pose of 6 values (x, y, z, rx, ry, rz), got {goal.size}")
-    elif any(g is None for _, _, g in tables):
-        goal = mean_pose(np.array([tcp[-1] for _, tcp, _ in tables]))
+    elif any(g is None for _, _, g, _ in tables):
+        goal = mean_pose(np.array([tcp[-1] for _, tcp, _, _ in tables]))
     raw = []
-    for f, (t, tcp, g) in zip(files, tables):
+    for f, (t, tcp, g, lines) in zip(files, tables):
+        if len(t) < 2:
+            raise DataError(f"{f}: has {len(t)} row(s); a recording needs at least 2")
+        back = np.flatnonzero(np.diff(t) <= 0)
+        if back.size:
+            i = int(back[0]) + 1
+            raise DataError(f"{f}: timestamps must increase strictly; {at_sample(i, lines)} has "
+                            f"{plain(t[i])} after {plain(t[i - 1])}")
         g = np.broadcast_to(goal, tcp.shape) if goal is not None else g
-        x = to_goal_frame(tcp, g, pose=pose)
-        if len(t) < 2 or np.any(np.diff(t) <= 0):
-            raise DataError(f"{f}: timestamps must increase strictly and there must be at least 2 rows")
-        xd = np.gradient(x, t, axis=0)
+        with np.errstate(over="ignore", invalid="ignore"):  # make_demo names a non-finite state
+            x = to_goal_frame(tcp, g, pose=pose)
+        xd = finite_difference_velocity(t, x)  # at the full rate, then decimated with the states
         keep = np.arange(len(t) - 1, -1, -decimate)[::-1]
-        raw.append((t[keep] - t[keep[0]], x[keep], xd[keep], str(f)))
+        raw.append((t[keep] - t[keep[0]], x[keep], xd[keep], str(f), lines[keep]))
     dim = 6 if pose else 3
     info = {"frame": "goal (the TCP frame at the goal pose, at each instant)",
             "state": "position (m), rotation vector log(q_goal^-1 q) (rad)" if pose else "position (m)",
             "decimate": decimate, **(meta or {})}
-    return demo_set(name or str(path), raw, goal=np.zeros(dim), units=("m", "s"), source=str(path), meta=info)
+    coord_units = ("m",) * 3 + ("rad",) * 3 if pose else ()
+    return demo_set(name or str(path), raw, goal=np.zeros(dim), units=("m", "s"), source=str(path), meta=info,
+                    coord_units=coord_units)
 
 
 TASK_DIRS = {"ur5e/grasp": "grasp", "ur5e/docking": "docking"}

@@ -43,6 +43,9 @@ class Style:
     settle_rot: float = math.radians(0.05)  # ... and this well aligned ...
     settle_s: float = 0.05  # ... for this long
     max_settle_s: float = 1.5
+    #: a plan whose arm passes below this manipulability √det(J Jᵀ) is dropped: demonstrations stay
+    #: in the dexterous workspace, twice the kinematic guard's threshold
+    min_manipulability: float = 2 * model.MIN_MANIPULABILITY
 
 
 def min_jerk(tau: float) -> float:
@@ -167,7 +170,8 @@ def scripted_demo(robot: UR5eSim, scene, reference: Reference, style: Style, on_
     """Perform one planned demonstration; ``on_period()`` runs after every period (recording).
 
     The arm is teleported to the start at rest first. False when it stopped (a contact or a
-    joint limit) or did not settle: the caller plans another.
+    joint limit), left the dexterous workspace (``style.min_manipulability``) or did not settle:
+    the caller plans another.
     """
     robot.reset_joints(start_configuration(scene, reference.start, robot.tcp_offset))
     on_period()
@@ -178,7 +182,7 @@ def scripted_demo(robot: UR5eSim, scene, reference: Reference, style: Style, on_
     current = None
     while robot.time() < reference.duration:
         current = track(robot, desired, style, on_period, current)
-        if robot.is_protective_stopped():
+        if robot.is_protective_stopped() or robot.manipulability() < style.min_manipulability:
             return False
     return settle(robot, scene, style, on_period)
 

@@ -93,6 +93,12 @@ def jacobian(q, tcp_offset: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     return jac, tcp
 
 
+def manipulability(q, tcp_offset: float = DEFAULT_TCP_OFFSET) -> float:
+    """Yoshikawa's manipulability √det(J Jᵀ) of the TCP Jacobian at joint angles q."""
+    jac = jacobian(q, tcp_offset)[0]
+    return math.sqrt(max(float(np.linalg.det(jac @ jac.T)), 0.0))
+
+
 def kinematic_guard(tcp_offset: float = DEFAULT_TCP_OFFSET) -> KinematicGuard:
     """The safety hook that stops a UR5e run before a joint's end of travel or deeper into a singularity.
 

@@ -12,6 +12,12 @@ TASKS = ("ur5e/grasp", "ur5e/docking")
 
 
 @hookimpl
+def register_learners(register):
+    # a reference that knows the scene, for the UR5e sets only; never run on an arm (dsbench.ur5e.oracle)
+    register("oracle", "dsbench.ur5e.oracle:Oracle")
+
+
+@hookimpl
 def register_datasets(register):
     register("ur5e/grasp", "dsbench.ur5e.datasets:grasp")
     register("ur5e/docking", "dsbench.ur5e.datasets:docking")
@@ -33,6 +39,8 @@ def register_evaluators(register):
 
 @hookimpl
 def register_commands(cli):
+    from dsbench.cli import SEED
+
     p = cli.add_parser("record", help="record UR5e demonstrations in the PyBullet simulator (ur_rtde CSV, 500 Hz)",
                        description="Record demonstrations of a UR5e satellite task in PyBullet, one ur_rtde-style "
                                    "CSV per demo (demo_000.csv, ...). scripted: the human-like scripted "
@@ -41,7 +49,7 @@ def register_commands(cli):
     p.add_argument("--task", required=True, help=f"one of {', '.join(TASKS)}")
     p.add_argument("--mode", default="scripted", help="scripted (default) or teleop (opens the GUI)")
     p.add_argument("--n", type=int, default=7, help="number of demonstrations (default 7)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the scripted demonstrator (default 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the scripted demonstrator (default 0)")
     p.add_argument("--out", default=None, help="output folder (default ur5e-recordings/<task>)")
     p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (real-time pace)")
     p.add_argument("--tcp-offset", type=float, default=None, help="TCP offset along tool0 z in m (default 0.14)")
@@ -61,10 +69,12 @@ def register_commands(cli):
     p.add_argument("--noise", type=float, default=0.0,
                    help="stream noise: position std (m); orientation std is 0.6°/mm times this (default 0)")
     p.add_argument("--dropout", type=float, default=0.0, help="fraction of stream samples lost (default 0)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the target motion and the stream noise (default 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the target motion and the stream noise (default 0)")
     p.add_argument("--time-limit", type=float, default=None, help="seconds of simulated time per run (default 15)")
     p.add_argument("--record", default=None,
                    help="write each run's 500 Hz recording to this CSV (several starts: NAME-start<i>.csv)")
+    p.add_argument("--json", action="store_true",
+                   help="print the runs' results as JSON on stdout (NaN as null; the per-run lines go to stderr)")
     p.set_defaults(func=run_sim)
 
 
@@ -103,6 +113,7 @@ def _parse_start(text: str):
 
 def run_sim(args) -> int:
     import math
+    import sys
     from pathlib import Path
 
     if args.task not in TASKS:
@@ -131,6 +142,7 @@ def run_sim(args) -> int:
     condition = tasks.Condition("given", perturb_at=args.perturb_at, noise=args.noise, dropout=args.dropout)
     chosen = list(range(8)) if start is None else [start]
     limit = tasks.TIME_LIMIT if args.time_limit is None else args.time_limit
+    log = (lambda line: print(line, file=sys.stderr)) if args.json else print  # stdout holds only the JSON
     results = []
     for s in chosen:
         record = None
@@ -139,10 +151,16 @@ def run_sim(args) -> int:
             record = out if len(chosen) == 1 else out.with_name(f"{out.stem}-start{s}{out.suffix or '.csv'}")
         try:
             results.append(tasks.run(args.task, policy, s, condition=condition, seed=args.seed, gui=args.gui,
-                                     time_limit=limit, record=record, log=print))
+                                     time_limit=limit, record=record, log=log))
         except ValueError as exc:  # inverse kinematics: the start is out of reach
             raise DsbenchError(f"start {s}: not reachable by the UR5e ({exc})") from None
     ok = sum(r.success for r in results)
-    print(f"{args.task}: {ok}/{len(results)} runs succeeded with {learner.name} "
-          f"({'one DS over the pose' if policy.shared else 'position DS + fixed orientation law'})")
+    if args.json:
+        from dsbench.cli import dump_json
+
+        print(dump_json({"task": args.task, "learner": learner.name, "succeeded": int(ok), "runs": len(results),
+                         "results": [r.as_dict() for r in results]}))
+    else:
+        print(f"{args.task}: {ok}/{len(results)} runs succeeded with {learner.name} "
+              f"({'one DS over the pose' if policy.shared else 'position DS + fixed orientation law'})")
     return 0 if ok == len(results) else 1

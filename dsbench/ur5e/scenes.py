@@ -9,6 +9,30 @@
 
 Every pose here is a 4x4 transform in the robot base frame unless named ``*_pose`` (UR 6-vector).
 The goal frame of a task is the TCP frame at the goal: the datasets express motion in it.
+
+A fair scene (DESIGN §7). The satellites stand where the arm is dexterous: from every documented
+start (``tasks.starts``), along the straight line from it to the goal, at the goal and wherever the
+scripted goal motion takes it, the manipulability √det(J Jᵀ) stays at least twice the kinematic
+guard's threshold (``model.MIN_MANIPULABILITY``) and every joint well inside its travel
+(``tests/test_ur5e_workspace.py`` checks it). Objects move as a person would move them, never
+through the arm:
+
+* the grasp satellite is pushed (:class:`SatellitePush`): a minimum-jerk motion over
+  ``PUSH_DURATION`` (0.35 s), never a jump. When the push begins, its swept volume (the satellite
+  at ``SWEEP_SAMPLES`` poses along the path) is checked against every link of the arm and the
+  gripper with ``SWEEP_MARGIN`` (:func:`sweep_clears`, PyBullet closest points). The rule: the
+  displacement candidates are tried in a fixed order, the nominal one (d, yaw), its mirror
+  (−d, −yaw), then d turned 90° about the vertical (with yaw), and its mirror; the first whose
+  swept volume clears is used. If none clears (the gripper is already at the handle), the person
+  does not push: the satellite stays where it is and the run's trace notes
+  ``perturbation_withheld``. A contact during the push is then the policy's own failure.
+* the docking target drifts (:class:`TargetMotion`) away from its docking port's side: the drift
+  velocity never has a component along the target's +x (the port axis, where the chaser comes
+  from; a drawn direction with one is mirrored across the plane normal to that axis). Before a
+  run, the target's swept volume over the run (sampled every ``DRIFT_SAMPLE_S``) is checked
+  against the arm and the chaser at the start pose; if it does not clear, the candidates of
+  :meth:`TargetMotion.alternatives` are tried in order (lateral drift mirrored, spin reversed,
+  both, then a straight retreat along −x without spin).
 """
 
 from __future__ import annotations
@@ -24,12 +48,17 @@ from pathlib import Path
 import numpy as np
 
 from dsbench.robot import rotations
+from dsbench.ur5e.demonstrator import min_jerk
 from dsbench.ur5e.sim import UR5eSim
 
 HANDLE_HEIGHT = 0.05  # handle bar axis above the face it stands on (m)
 HANDLE_RADIUS = 0.01
 HANDLE_LENGTH = 0.10
 PORT_LENGTH = 0.03  # docking port collar, each satellite
+PUSH_DURATION = 0.35  # s, the grasp satellite's push (minimum-jerk)
+SWEEP_MARGIN = 0.02  # m, clearance a moved object's swept volume keeps from the arm and gripper
+SWEEP_SAMPLES = 9  # poses along a push at which the swept volume is checked
+DRIFT_SAMPLE_S = 0.25  # s between the docking target's checked poses
 
 
 @dataclass(frozen=True)
@@ -126,6 +155,76 @@ def set_body_pose(robot: UR5eSim, body: int, pose: np.ndarray) -> None:
                                        physicsClientId=robot.client)
 
 
+def sweep_clearance(robot: UR5eSim, body: int, poses, *, margin: float = SWEEP_MARGIN,
+                    ignore: tuple = ()) -> float:
+    """The least distance (m, capped at ``margin``) between ``body`` placed at each of ``poses`` (4x4)
+    and the arm, its gripper and whatever it carries (``robot.attached``), bodies in ``ignore``
+    excepted. The body is put back where it was; the arm is not moved."""
+    import pybullet as pb
+
+    c = robot.client
+    pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=c)
+    others = [robot.robot_id, *[b for b in robot.attached if b != body and b not in ignore]]
+    least = margin
+    try:
+        for pose in poses:
+            set_body_pose(robot, body, pose)
+            for other in others:
+                for point in pb.getClosestPoints(body, other, margin, physicsClientId=c):
+                    least = min(least, point[8])
+    finally:
+        pb.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=c)
+    return least
+
+
+def sweep_clears(robot: UR5eSim, body: int, poses, *, margin: float = SWEEP_MARGIN, ignore: tuple = ()) -> bool:
+    """Whether ``body`` moved through ``poses`` keeps ``margin`` from the arm, gripper and payload."""
+    return sweep_clearance(robot, body, poses, margin=margin, ignore=ignore) >= margin
+
+
+class SatellitePush:
+    """The grasp satellite pushed by a person: from ``start`` (4x4) by ``shift`` (m, base frame) and
+    ``yaw`` (rad, about the base vertical through its centre) along a minimum-jerk profile over
+    ``duration`` s from time ``at``; ``pose(t)`` is continuous, ``hold(t)`` freezes it where it is."""
+
+    def __init__(self, start: np.ndarray, shift, yaw: float, at: float, duration: float = PUSH_DURATION):
+        self.start = np.array(start, dtype=float)
+        self.shift = np.asarray(shift, dtype=float)
+        self.yaw = float(yaw)
+        self.at = float(at)
+        self.duration = float(duration)
+        self.held_at: float | None = None
+
+    def at_progress(self, s: float) -> np.ndarray:
+        m = self.start.copy()
+        m[:3, :3] = transform((0.0, 0.0, s * self.yaw))[:3, :3] @ self.start[:3, :3]
+        m[:3, 3] = self.start[:3, 3] + s * self.shift
+        return m
+
+    def progress(self, t: float) -> float:
+        if self.held_at is not None:
+            t = min(t, self.held_at)
+        return min_jerk((t - self.at) / self.duration) if t > self.at else 0.0
+
+    def pose(self, t: float) -> np.ndarray:
+        return self.at_progress(self.progress(t))
+
+    def hold(self, t: float) -> None:
+        """Stop the push at time t (the gripper closed on the handle)."""
+        if self.held_at is None:
+            self.held_at = float(t)
+
+    def swept(self, samples: int = SWEEP_SAMPLES) -> list:
+        return [self.at_progress(s) for s in np.linspace(0.0, 1.0, samples)]
+
+    @staticmethod
+    def candidates(shift, yaw: float) -> list:
+        """(shift, yaw) in the order tried: nominal, mirrored, turned 90° about the vertical, its mirror."""
+        shift = np.asarray(shift, dtype=float)
+        turned = transform((0.0, 0.0, math.pi / 2))[:3, :3] @ shift
+        return [(shift, yaw), (-shift, -yaw), (turned, yaw), (-turned, -yaw)]
+
+
 def _tilted(centre, tilt: float, yaw: float) -> np.ndarray:
     """A pose at ``centre`` whose +z leans ``tilt`` rad towards the robot base, turned ``yaw`` about it.
 
@@ -155,7 +254,7 @@ class GraspScene(Scene):
 
     name = "ur5e/grasp"
     approach = np.array([0.0, 0.0, -1.0])  # from above the handle, against tool z
-    SATELLITE_POSE = _tilted((-0.56, -0.16, 0.08), tilt=math.radians(40), yaw=math.radians(-150))
+    SATELLITE_POSE = _tilted((-0.65, -0.45, 0.15), tilt=math.radians(40), yaw=math.radians(-150))
 
     def __init__(self, robot: UR5eSim):
         self.robot = robot
@@ -190,11 +289,32 @@ class TargetMotion:
     @classmethod
     def random(cls, start: np.ndarray, rng: np.random.Generator, *, speed=(0.008, 0.016),
                spin_deg=(1.5, 3.0)) -> "TargetMotion":
+        """A random drift and turn; the drift never heads towards the port's side (the target's +x):
+        a direction with a component along it is mirrored across the plane normal to it."""
         direction = rng.normal(size=3)
         axis = rng.normal(size=3)
-        return cls(start=start,
-                   velocity=direction / np.linalg.norm(direction) * rng.uniform(*speed),
+        direction /= np.linalg.norm(direction)
+        port = start[:3, :3] @ np.array([1.0, 0.0, 0.0])
+        if direction @ port > 0:
+            direction -= 2 * (direction @ port) * port
+        return cls(start=start, velocity=direction * rng.uniform(*speed),
                    spin=axis / np.linalg.norm(axis) * math.radians(rng.uniform(*spin_deg)))
+
+    def alternatives(self) -> list["TargetMotion"]:
+        """This motion, then the ones tried in turn when its swept volume does not clear the arm:
+        the lateral drift (normal to the port axis) mirrored, the spin reversed, both, and last a
+        straight retreat along the target's −x at the same speed without turning."""
+        port = self.start[:3, :3] @ np.array([1.0, 0.0, 0.0])
+        along = port * (self.velocity @ port)
+        lateral_mirrored = along - (self.velocity - along)
+        speed = float(np.linalg.norm(self.velocity))
+        return [self, TargetMotion(self.start, lateral_mirrored, self.spin, self.period),
+                TargetMotion(self.start, self.velocity, -self.spin, self.period),
+                TargetMotion(self.start, lateral_mirrored, -self.spin, self.period),
+                TargetMotion(self.start, -port * speed, np.zeros(3), self.period)]
+
+    def swept(self, duration: float, step: float = DRIFT_SAMPLE_S) -> list:
+        return [self.pose(t) for t in np.arange(0.0, duration + 1e-9, step)]
 
 
 class DockingScene(Scene):
@@ -202,7 +322,7 @@ class DockingScene(Scene):
 
     name = "ur5e/docking"
     approach = np.array([-1.0, 0.0, 0.0])  # the chaser's port faces tool +x: come from behind it
-    TARGET_POSE = _tilted((-0.80, -0.32, 0.25), tilt=math.radians(40), yaw=math.radians(30))
+    TARGET_POSE = _tilted((-0.85, 0.05, 0.20), tilt=math.radians(50), yaw=math.radians(-90))
 
     def __init__(self, robot: UR5eSim, motion: TargetMotion | None = None):
         self.robot = robot

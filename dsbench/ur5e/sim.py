@@ -136,6 +136,11 @@ class UR5eSim(Robot):
             self._pb.setCollisionFilterPair(self.robot_id, body_id, link, -1, 0, physicsClientId=self.client)
         self._place_attached()
 
+    @property
+    def attached(self) -> tuple:
+        """The bodies the arm carries (see :meth:`attach`)."""
+        return tuple(self._attached)
+
     def _place_attached(self) -> None:
         for body, offset in self._attached.items():
             m = self._tcp @ offset
@@ -161,6 +166,10 @@ class UR5eSim(Robot):
 
     def tcp_speed(self) -> np.ndarray:
         return self._jac @ self._qd
+
+    def manipulability(self) -> float:
+        """√det(J Jᵀ) of the TCP Jacobian now (Yoshikawa); the guard stops runs heading below model.MIN_MANIPULABILITY."""
+        return float(np.sqrt(max(np.linalg.det(self._jac @ self._jac.T), 0.0)))
 
     def joint_positions(self) -> np.ndarray:
         return self._q.copy()

@@ -5,6 +5,8 @@ runs the benchmark sweep of :func:`dsbench.ur5e.tasks.sweep` (8 starts × 2 cond
 there) with the learner as a :class:`dsbench.pose.PosePolicy` (3-D: position DS + the fixed
 orientation law; 6-D: one DS over the pose); the others read the same runs. Values are per
 run; ``task_time`` lists the successful runs only. On any other dataset they give NaN.
+:func:`runs` gives the sweep's :class:`~dsbench.ur5e.tasks.RunResult` objects (computed once per
+evaluation), :func:`outcomes` / :func:`outcome_counts` why each run ended.
 """
 
 from __future__ import annotations
@@ -39,7 +41,28 @@ def runs(ev):
 
         _RUNS[ev] = tasks.sweep(task, PosePolicy(ev.learner), seed=ev.seed, starts_run=SWEEP_STARTS,
                                 conditions=SWEEP_CONDITIONS)
+        if hasattr(ev, "details"):  # the row keeps each run's outcome and reason beside the numbers
+            ev.details["runs"] = [r.as_dict() for r in _RUNS[ev]]
     return _RUNS[ev]
+
+
+def outcomes(ev):
+    """Per run of the sweep: {start, condition, success, outcome, reason} (``tasks.OUTCOMES``), or None off the UR5e tasks."""
+    results = runs(ev)
+    if results is None:
+        return None
+    return [{"start": r.start, "condition": r.condition, "success": bool(r.success), "outcome": r.outcome,
+             "reason": r.reason} for r in results]
+
+
+def outcome_counts(ev):
+    """{outcome: number of runs} over the sweep (every category of ``tasks.OUTCOMES``), or None off the UR5e tasks."""
+    from dsbench.ur5e.tasks import OUTCOMES
+
+    results = runs(ev)
+    if results is None:
+        return None
+    return {name: sum(r.outcome == name for r in results) for name in OUTCOMES}
 
 
 def _per_run(get):

@@ -8,12 +8,22 @@ success or at the time limit. Success is judged on the true goal, not on the str
 * ``ur5e/grasp``: the TCP within 5 mm and 3° of the handle's grasp pose with the gripper
   closed (the loop closes it once within 4 mm and 2.5° of the goal it sees; the fingers are
   closed when they are at the bar, opening ≤ the bar's diameter + 1 mm). With ``perturb_at``
-  the satellite is displaced at that time (``DISPLACEMENT``: 6 cm and 10°, as the paper moves
-  it at t = 1 s); closing the gripper grips the satellite, so a grasp made before the
-  displacement ends the run.
+  the satellite is pushed from that time on (``DISPLACEMENT``: 6 cm and 10°, as the paper moves
+  it at t = 1 s), continuously, over ``scenes.PUSH_DURATION`` along a minimum-jerk profile, in
+  the first direction of :meth:`~dsbench.ur5e.scenes.SatellitePush.candidates` whose swept volume
+  clears the arm and gripper (see :mod:`dsbench.ur5e.scenes`); closing the gripper grips the
+  satellite, so a grasp made before the push stops it where it is.
 * ``ur5e/docking``: the TCP (carrying the chaser) within 5 mm and 3° of its docking pose on
   the drifting target, held for 0.5 s; the target drifts and turns along
-  ``TargetMotion.random`` drawn from the run's seed and start.
+  ``TargetMotion.random`` drawn from the run's seed and start (never towards the chaser; the
+  first of its ``alternatives()`` whose swept volume over the run clears the arm at the start).
+
+Each run ends with one :data:`OUTCOMES` category and a reason (``RunResult.outcome``,
+``RunResult.reason``): ``success``; ``collision`` (the arm touched something: a protective
+stop); ``guard_stop`` (the kinematic guard or another safety hook stopped it, e.g. heading into
+a singularity); ``joint_limit`` (a joint at its end of travel or speed limit, by the guard or the
+controller); ``timeout`` (the time limit, not at the goal); ``error`` (anything else the loop
+reported, e.g. an emergency stop).
 
 Starts (``starts(task)``, goal frame, the paper's start sweep): eight at 45° steps of azimuth
 on a ring tilted 20° round an axis, alternately 0.22 and 0.28 m from the goal, each turned 20°
@@ -39,8 +49,8 @@ from dsbench.control.target import GoalStream
 from dsbench.robot import rotations
 from dsbench.ur5e import model
 from dsbench.ur5e.demonstrator import local_transform
-from dsbench.ur5e.scenes import (CHASER, HANDLE_RADIUS, TARGET, DockingScene, GraspScene, PoseStream, TargetMotion,
-                                 docked, handle_grasp, set_body_pose, transform)
+from dsbench.ur5e.scenes import (CHASER, HANDLE_RADIUS, TARGET, DockingScene, GraspScene, PoseStream, SatellitePush,
+                                 TargetMotion, docked, handle_grasp, set_body_pose, sweep_clears)
 from dsbench.ur5e.sim import HOME_Q, UR5eSim
 
 TASKS = ("ur5e/grasp", "ur5e/docking")
@@ -50,9 +60,12 @@ DOCKING_HOLD = 0.5  # s within the success tolerances
 GRASP_TOLERANCE = (0.004, math.radians(2.5))  # the loop closes the gripper inside these
 GRIPPER_CLOSED = 2 * HANDLE_RADIUS + 0.001  # m between the fingers: they are at the bar
 TIME_LIMIT = 15.0  # s of simulated time per run
-#: the grasp task's displacement of the satellite: shift (base frame, m) and turn about its own vertical
+#: the grasp task's displacement of the satellite: shift (base frame, m) and turn about the vertical
+#: through its centre; the push may be mirrored or turned to keep clear of the arm (scenes.SatellitePush)
 DISPLACEMENT = (np.array([0.05, -0.03, 0.0]), math.radians(10.0))
-PERTURB_AT = 1.0  # s, the paper's displacement time
+PERTURB_AT = 1.0  # s, the paper's displacement time (the push starts then)
+#: what ended a run (RunResult.outcome)
+OUTCOMES = ("success", "collision", "guard_stop", "joint_limit", "timeout", "error")
 #: a measured speed above its limit by more than this fraction is a violation (the arm's
 #: velocity loop overshoots a commanded step by a little)
 LIMIT_TOLERANCE = 0.02
@@ -127,16 +140,50 @@ class RunResult:
     peak_acceleration: float  # m/s^2, of the measured TCP velocity over 10 ms
     joint_violations: int  # cycles beyond a joint position or speed limit (a joint-limit stop counts)
     speed_violations: int  # cycles with the TCP faster than the loop's limits
-    outcome: str
+    outcome: str  # one of OUTCOMES
     trace: Trace = field(repr=False)
+    reason: str = ""  # why it ended, in words (the loop's own account: trace.outcome)
+    perturbation: str = ""  # grasp: how the satellite was moved (or withheld); docking: the drift used
+
+    def as_dict(self) -> dict:
+        """The run without its trace, as JSON values (NaN as None): ``dsbench sim --json`` and the
+        results rows' ``runs`` column."""
+        import dataclasses
+
+        def plain(v):
+            v = v.item() if isinstance(v, np.generic) else v
+            return None if isinstance(v, float) and not math.isfinite(v) else v
+
+        return {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "trace"}
 
     def line(self) -> str:
         tts = f"{self.time_to_success:.2f} s" if self.success else "–"
+        why = self.outcome if self.outcome == "success" else f"{self.outcome}: {self.reason}"
         return (f"{self.task} start {self.start} {self.condition}: {'success' if self.success else 'FAIL'} "
-                f"({self.outcome}) in {tts}, final {self.final_position_error * 1e3:.2f} mm "
+                f"({why}) in {tts}, final {self.final_position_error * 1e3:.2f} mm "
                 f"{math.degrees(self.final_rotation_error):.2f}°, path {self.path_length:.3f} m, "
                 f"peak {self.peak_speed:.3f} m/s {self.peak_acceleration:.2f} m/s², "
                 f"violations joint {self.joint_violations} speed {self.speed_violations}")
+
+
+def classify(trace_outcome: str, success: bool, at_joint_limit: bool = False) -> tuple[str, str]:
+    """(one of OUTCOMES, reason) for a run that ended with the loop's ``trace_outcome``; ``at_joint_limit``:
+    a protective stop came from a joint about to pass its limit, not from a contact."""
+    text = trace_outcome or "unknown"
+    if success:
+        return "success", text
+    if text.startswith("safety_stop: joint") or (text.startswith("protective_stop") and at_joint_limit):
+        return "joint_limit", (text.split(": ", 1)[1] if text.startswith("safety_stop") else
+                               "a joint about to pass its limit (controller's protective stop)")
+    if text.startswith("safety_stop"):
+        return "guard_stop", text.split(": ", 1)[1] if ": " in text else text
+    if text.startswith("protective_stop"):
+        return "collision", "contact: protective stop"
+    if text.startswith("time_limit"):
+        return "timeout", "time limit reached away from the goal"
+    if text.startswith("stopped"):
+        return "error", "stopped without success"
+    return "error", text
 
 
 def _rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
@@ -147,23 +194,23 @@ def _rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
 class _Setup:
     """The scene of one run: the true goal(t), the goal stream, and what closing the gripper does."""
 
-    def __init__(self, task: str, robot: UR5eSim, condition: Condition, rng_seed):
+    def __init__(self, task: str, robot: UR5eSim, condition: Condition, rng_seed, time_limit: float = TIME_LIMIT):
         rng = np.random.default_rng(rng_seed)
         self.robot = robot
         self.grasp_time = None
+        self.time_limit = float(time_limit)
+        self.perturbation = ""
+        self.push = None
+        self.events: dict = {}  # added to the trace's events
         if task == "ur5e/grasp":
             self.scene = GraspScene(robot)
             self.offset = handle_grasp(TARGET)
             self._base = GraspScene.SATELLITE_POSE
-            self._moved = self._base.copy()
-            shift, yaw = DISPLACEMENT
-            self._moved[:3, :3] = transform((0.0, 0.0, yaw))[:3, :3] @ self._base[:3, :3]
-            self._moved[:3, 3] += shift
             self._perturb_at = condition.perturb_at
-            self._displaced = False
+            self._checked = False
             self.body_pose = self._satellite_pose
             if self._perturb_at is not None:
-                robot.add_step_callback(self._displace)
+                robot.add_step_callback(self._push_step)
         else:
             self.scene = DockingScene(robot, TargetMotion.random(DockingScene.TARGET_POSE, rng))
             self.offset = docked(TARGET, CHASER) @ handle_grasp(CHASER)
@@ -172,16 +219,39 @@ class _Setup:
         self.stream = GoalStream(PoseStream(self.body_pose, noise_pos=noise, noise_rot=noise * NOISE_ROT_PER_POS,
                                             dropout=condition.dropout, seed=int(rng.integers(2**31))), self.offset)
 
-    def _satellite_pose(self, t: float) -> np.ndarray:
-        # displaced from its time on, unless the gripper held it before
-        at = self._perturb_at
-        held_before = self.grasp_time is not None and self.grasp_time < at if at is not None else True
-        return self._moved if at is not None and t >= at and not held_before else self._base
+    def arm_ready(self) -> None:
+        """The arm stands at its start: keep the docking target's drift clear of it (scenes module rule)."""
+        if isinstance(self.scene, DockingScene):
+            options = self.scene.motion.alternatives()
+            for k, motion in enumerate(options):
+                if sweep_clears(self.robot, self.scene.target, motion.swept(self.time_limit)):
+                    break
+            self.scene.motion = motion
+            self.perturbation = "drift as drawn" if k == 0 else f"drift alternative {k} (the drawn one swept into the arm)"
 
-    def _displace(self, t: float) -> None:
-        if not self._displaced and t >= self._perturb_at and self.grasp_time is None:
-            self._displaced = True
-            set_body_pose(self.robot, self.scene.satellite, self._moved)
+    def _satellite_pose(self, t: float) -> np.ndarray:
+        return self.push.pose(t) if self.push is not None else self._base
+
+    def _push_step(self, t: float) -> None:
+        if self.push is None and not self._checked and t >= self._perturb_at:
+            self._checked = True
+            if self.grasp_time is not None:
+                self.perturbation = "none: grasped before the push"
+                return
+            shift, yaw = DISPLACEMENT
+            for k, (d, y) in enumerate(SatellitePush.candidates(shift, yaw)):
+                push = SatellitePush(self._base, d, y, self._perturb_at)
+                if sweep_clears(self.robot, self.scene.satellite, push.swept()):
+                    self.push = push
+                    self.perturbation = (f"pushed {np.round(d * 1e3).astype(int).tolist()} mm, "
+                                         f"{math.degrees(y):+.0f}° (candidate {k})")
+                    break
+            else:
+                self.perturbation = "withheld: every push direction would sweep into the arm"
+                self.events["perturbation_withheld"] = t
+                return
+        if self.push is not None:
+            set_body_pose(self.robot, self.scene.satellite, self.push.pose(t))
 
     def goal(self, t: float) -> np.ndarray:
         return self.body_pose(t) @ self.offset
@@ -189,8 +259,11 @@ class _Setup:
     def on_event(self, name: str, cycle) -> None:
         if name == "gripper_close" and isinstance(self.scene, GraspScene):
             # The sim does not model a grip's contacts (fingers squeezing a static bar would
-            # count as a collision and lock the arm): from here the satellite is no obstacle.
+            # count as a collision and lock the arm): from here the satellite is no obstacle,
+            # and a push in progress stops (the arm holds the satellite).
             self.grasp_time = cycle.t
+            if self.push is not None:
+                self.push.hold(cycle.t)
             _ignore_collisions(self.robot, self.scene.satellite)
 
 
@@ -223,8 +296,9 @@ def run(task: str, policy, start, *, condition: Condition = Condition("clean"), 
         state[: given.size] = given
     robot = UR5eSim(gui=gui)
     with robot:
-        setup = _Setup(task, robot, condition, [seed, index + 1])
+        setup = _Setup(task, robot, condition, [seed, index + 1], time_limit)
         robot.reset_joints(start_joints(setup.goal(0.0), state, robot.tcp_offset))
+        setup.arm_ready()
         monitor = _Monitor(task, setup, robot)
         # the TCP limits, and a stop before a joint's end of travel or deeper into a singularity
         # (where a real arm's controller would fault): a wandering policy fails its run
@@ -233,6 +307,7 @@ def run(task: str, policy, start, *, condition: Condition = Condition("clean"), 
         loop = ControlLoop(robot, policy, setup.stream, limits=limits, close_gripper=task == "ur5e/grasp",
                            grasp_tolerance=GRASP_TOLERANCE, hooks=hooks, on_event=setup.on_event)
         trace = loop.run(time_limit, stop=monitor)
+        trace.events.update(setup.events)
     if record is not None:
         trace.write_csv(record)
     result = _score(task, index, condition.name, trace, monitor, setup, limits)
@@ -287,19 +362,21 @@ def _score(task, index, condition, trace: Trace, monitor: _Monitor, setup: _Setu
     joint_bad = (np.any(np.abs(q) >= model.JOINT_LIMIT, axis=1)
                  | np.any(np.abs(qd) > model.JOINT_SPEED_LIMIT * (1 + LIMIT_TOLERANCE), axis=1))
     joint_violations = int(joint_bad.sum())
-    if trace.outcome == "protective_stop" and np.any(np.abs(q[-1] + qd[-1] * trace.period) > model.JOINT_LIMIT):
-        joint_violations += 1
+    at_joint_limit = bool(trace.outcome == "protective_stop"
+                          and np.any(np.abs(q[-1] + qd[-1] * trace.period) > model.JOINT_LIMIT))
+    joint_violations += at_joint_limit
     speed_violations = int(np.sum((v > limits.speed * (1 + LIMIT_TOLERANCE))
                                   | (w > limits.angular_speed * (1 + LIMIT_TOLERANCE))))
     success = trace.outcome == "stopped" and not math.isnan(monitor.success_at)
+    outcome, reason = classify(trace.outcome, success, at_joint_limit)
     return RunResult(task=task, start=index, condition=condition, success=success,
                      time_to_success=monitor.success_at if success else math.nan,
                      final_position_error=float(np.linalg.norm(pose[-1, :3] - goal[:3, 3])),
                      final_rotation_error=_rotation_angle(goal[:3, :3], final_R),
                      path_length=float(np.sum(np.linalg.norm(np.diff(pose[:, :3], axis=0), axis=1))),
                      peak_speed=float(v.max()), peak_acceleration=float(acc.max()),
-                     joint_violations=joint_violations, speed_violations=speed_violations, outcome=trace.outcome,
-                     trace=trace)
+                     joint_violations=joint_violations, speed_violations=speed_violations, outcome=outcome,
+                     trace=trace, reason=reason, perturbation=setup.perturbation)
 
 
 def sweep(task: str, policy, *, seed: int = 0, starts_run=range(8), conditions=None, log=None) -> list[RunResult]:

@@ -56,6 +56,18 @@ class CLFGMR(Learner):
 
     name = "clf_gmr"
     certified = True
+    param_docs = {  # symbols and units: the module and class docstrings
+        "n_components": "K, Gaussians of the GMR nominal model",
+        "n_asym": "L, asymmetric terms of the WSAQF Lyapunov function V",
+        "rho0": "ρ₀ of the decrease margin ρ, a speed in normalised lengths per time unit",
+        "kappa0": "κ₀ of the decrease margin ρ (per normalised length squared)",
+        "floor": "η, the eigenvalue floor of every P of V",
+        "restore_speed": "scale the corrected velocity back up to the nominal speed",
+        "goal_radius": "radius (normalised) of the blend to the demos' final-approach rate at the goal",
+        "max_iter": "L-BFGS iterations per start of the V fit",
+        "n_restarts": "starts of the V fit (the best objective wins)",
+        "seed": "seeds the EM initialisation and the starts of the V fit",
+    }
 
     def __init__(self, *, n_components: int = 10, n_asym: int = 3, rho0: float = 1.0, kappa0: float = 0.1,
                  floor: float = 0.1, restore_speed: bool = True, goal_radius: float = 0.1,
@@ -199,7 +211,7 @@ class CLFGMR(Learner):
         return np.array([f])
 
     def predict(self, x):
-        x = self._check_input(x)
+        x = self.check_input(x)
         if len(x) == 1:
             return self._predict_one(x)
         fhat, grad, _, _, r2 = self._fields(x)
@@ -207,29 +219,29 @@ class CLFGMR(Learner):
 
     def nominal(self, x):
         """The GMR velocity f̂(x) blended into −goal_rate_·x near the goal, before the correction (data units)."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         return self._fields(x)[0]
 
     def correction(self, x):
         """The stabilising command u(x) = predict(x) − nominal(x) (data units)."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         fhat, grad, _, _, r2 = self._fields(x)
         return self._correction(fhat, grad, r2)
 
     def lyapunov(self, x):
         """V(x) = x̃ᵀP⁰x̃ + Σ_l max(g_l(x̃), 0)², x̃ = x / scale_ (dimensionless)."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         _, _, z, gp, _ = self._fields(x)
         return z[:, self._K + self._L] + np.einsum("ij,ij->i", gp, gp)
 
     def lyapunov_grad(self, x):
         """∇_x V(x) in 1 / (data length unit)."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         return self._fields(x)[1]
 
     def decrease_margin(self, x):
         """ρ(x) in V per time unit: the corrected flow guarantees dV/dt ≤ −ρ(x)."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         _, grad, _, _, r2 = self._fields(x)
         return -self._rho_s * np.expm1(-self.kappa0 * r2) * np.linalg.norm(grad, axis=1)
 

@@ -73,6 +73,24 @@ class IL2S(Learner):
 
     name = "il2s"
     certified = True
+    param_docs = {  # one line each; the class docstring says more
+        "alpha": "decay rate α of the certificate V̇ ≤ −αV, in 1 / (the data's time unit)",
+        "eps": "weight ε of V's quadratic term, in normalised coordinates",
+        "d": "width of the smooth ReLU's quadratic segment (normalised units of g)",
+        "damping": "κ of the far-field pull −κρ(‖x‖)x home where there is no data, in 1 / (time unit)",
+        "damping_radius": "where the pull starts, times the demos' largest distance to the goal (0: everywhere)",
+        "fcnn_widths": "hidden widths of the nominal FCNN (tanh)",
+        "icnn_widths": "hidden widths of the ICNN g of the Lyapunov function",
+        "activation": '"smooth_relu" (C¹, the method) or "relu" (the paper\'s ablation)',
+        "anchor": '"tangent", "value" (the paper\'s) or "auto" (a candidate with each): how g is anchored at the goal',
+        "candidates": "models trained side by side; fit keeps the one reproducing the demos best",
+        "checkpoints": "times each candidate is scored over the second half of training",
+        "epochs": "passes over the (subsampled) demo points",
+        "lr": "Adam learning rate at the start (cosine decay to lr / 100)",
+        "batch_size": "demo points per Adam step",
+        "subsample": "train on every k-th demo sample",
+        "seed": "seeds initialisation and mini-batch order (training is deterministic)",
+    }
 
     def __init__(
         self,
@@ -112,17 +130,22 @@ class IL2S(Learner):
         self.seed = seed
 
     # -- training ---------------------------------------------------------------------------
+    def _check_params(self) -> None:
+        """Refuse bad values before training (the driver calls this before any job starts)."""
+        if self.anchor not in (*ANCHORS, "auto"):
+            raise ValueError(f"anchor must be one of {(*ANCHORS, 'auto')}, got {self.anchor!r}")
+        for name in ("candidates", "checkpoints", "subsample"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
+
     def fit(self, demos) -> "IL2S":
         import torch
         from tqdm.auto import tqdm
 
         from dsbench_il2s.networks import StableDynamics
 
-        if self.anchor not in (*ANCHORS, "auto"):
-            raise ValueError(f"anchor must be one of {(*ANCHORS, 'auto')}, got {self.anchor!r}")
+        self._check_params()
         inits = int(self.candidates)
-        if inits < 1:
-            raise ValueError(f"candidates must be a positive integer, got {self.candidates}")
         epochs = int(self.epochs)
         marks = _checkpoints(epochs, int(self.checkpoints))
         x, xd = _training_points(demos, int(self.subsample))
@@ -189,27 +212,27 @@ class IL2S(Learner):
     def predict(self, x):
         # the control loop's (1, dim) float64 array skips the general input check (a microsecond)
         if type(x) is not np.ndarray or x.shape != self._one_shape or x.dtype != np.float64:
-            x = self._check_input(x)
+            x = self.check_input(x)
         return self._path.predict(x)
 
     def lyapunov(self, x):
         """V(x), dimensionless; V(0) = 0, V > 0 elsewhere, V̇ ≤ −αV along predict."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         return self._path.lyapunov(x)
 
     def lyapunov_gradient(self, x):
         """∇V(x) in 1 / (the data's length unit)."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         return self._path.parts(x)["grad_V"]
 
     def nominal(self, x):
         """The nominal dynamics f̂(x) before the projection, in the data's units."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         return self._path.parts(x)["nominal"]
 
     def correction(self, x):
         """(term, norm): what the projection subtracts from f̂ at x, and its length; 0 where V already decreases fast enough."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         parts = self._path.parts(x)
         term = parts["coef"][:, None] * parts["grad_V"]
         return term, np.linalg.norm(term, axis=1)

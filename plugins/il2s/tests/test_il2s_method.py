@@ -337,3 +337,15 @@ def test_reproduction_error_is_the_symmetric_mean_closest_point_distance(gshape)
             return np.full_like(x, np.inf)
 
     assert _reproduction_error(Away, gshape) == float("inf")
+
+
+def test_bad_values_are_refused_before_training():
+    import pytest
+
+    from dsbench.errors import DsbenchError
+    from dsbench_il2s.learner import IL2S
+
+    for bad in ({"anchor": "bogus"}, {"candidates": 0}, {"checkpoints": 0}, {"subsample": 0}):
+        with pytest.raises(DsbenchError, match=next(iter(bad))):
+            IL2S.validate_params(bad)
+    IL2S.validate_params({"anchor": "value", "candidates": 2})

@@ -24,6 +24,20 @@ from dsbench_neum_gpr.neum import Energy, fit_energy
 class NeumGPR(Learner):
     name = "neum_gpr"
     certified = True
+    param_docs = {  # symbols: dsbench_neum_gpr.neum and .gp
+        "max_points": "demo points the GP and the energy are fitted on (evenly subsampled)",
+        "gp_iters": "optimiser steps of the GP's marginal likelihood",
+        "hidden": "tanh units of the energy function V",
+        "beta": "β, sharpness of the tanh(β cos∠(∇V, ẋ)) loss",
+        "l2": "λ, L2 weight on the energy's parameters",
+        "eps": "ε of V's features ‖x‖^{1+ε}, ‖x‖^ε x",
+        "alpha": "α of V's quadratic term α‖x / S‖² (keeps V radially unbounded; > 0)",
+        "delta": "δ in (0, 1] of the constraints that make the minimum unique",
+        "neum_iters": "L-BFGS iterations per start of the energy fit",
+        "restarts": "starts of the energy fit (the best loss wins)",
+        "gamma": "γ, the decrease rate of V as a fraction of the fastest demo speed (> 0)",
+        "seed": "seeds the energy fit's starts",
+    }
 
     def __init__(
         self,
@@ -107,12 +121,12 @@ class NeumGPR(Learner):
     # -- the DS -----------------------------------------------------------------------------
     def nominal(self, x) -> np.ndarray:
         """The GP's posterior mean velocity f̂(x), (n, d)."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         return self._mean(x * self._in_scale) * self._out_scale
 
     def correction(self, x) -> np.ndarray:
         """The minimum-norm u(x) that makes f̂ + u descend V at rate ρ(x) = γ‖∇V‖, (n, d)."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         return self._correction(x, self._mean(x * self._in_scale) * self._out_scale)
 
     def _correction(self, x: np.ndarray, fhat: np.ndarray) -> np.ndarray:
@@ -123,19 +137,19 @@ class NeumGPR(Learner):
         return -scale[:, None] * gv
 
     def predict(self, x) -> np.ndarray:
-        x = self._check_input(x)
+        x = self.check_input(x)
         fhat = self._mean(x * self._in_scale) * self._out_scale
         out = fhat + self._correction(x, fhat)
         out[~np.any(x != 0, axis=1)] = 0.0  # the goal is an equilibrium exactly
         return out
 
     def lyapunov(self, x) -> np.ndarray:
-        x = self._check_input(x)
+        x = self.check_input(x)
         return self._energy.value(x)
 
     def lyapunov_gradient(self, x) -> np.ndarray:
         """∇V(x), (n, d)."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         return self._energy.gradient(x)
 
     # -- model files ------------------------------------------------------------------------

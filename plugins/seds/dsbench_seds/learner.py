@@ -44,6 +44,17 @@ class SEDS(Learner):
 
     name = "seds"
     certified = True
+    param_docs = {
+        "n_components": "K, Gaussians of the mixture over [x, ẋ]",
+        "objective": '"mse" (velocity error) or "likelihood": what L-BFGS minimises',
+        "optimise": '"dynamics" (the A_k only) or "all" (also priors, means, covariances, as the original)',
+        "max_iter": "L-BFGS iterations",
+        "tol": "L-BFGS relative tolerance on the objective (ftol)",
+        "margin": "eigenvalue margin keeping every A_k + A_kᵀ ≺ 0 strictly",
+        "seed": "seeds the EM initialisation",
+        "subsample": "fit on every k-th demo sample",
+        "verbose": "show the optimiser's progress bar on a terminal",
+    }
 
     def __init__(self, *, n_components: int = 8, objective: str = "mse", optimise: str = "dynamics",
                  max_iter: int = 1000, tol: float = 1e-8, margin: float = 1e-3, seed: int = 0,
@@ -143,16 +154,16 @@ class SEDS(Learner):
 
     # -- the regression ---------------------------------------------------------------------
     def predict(self, x):
-        x = self._check_input(x)
+        x = self.check_input(x)
         return self._gmr(x)
 
     def lyapunov(self, x):
-        x = self._check_input(x)
+        x = self.check_input(x)
         return 0.5 * np.einsum("ij,ij->i", x, x)
 
     def responsibilities(self, x) -> np.ndarray:
         """h_k(x), (n, K): which Gaussian drives the flow where."""
-        x = self._check_input(x)
+        x = self.check_input(x)
         return self._gmr.responsibilities(x)
 
     # -- model files ------------------------------------------------------------------------

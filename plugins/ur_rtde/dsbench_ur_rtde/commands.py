@@ -12,11 +12,13 @@ SIM_TASKS = ("docking", "grasp")
 
 
 def add_commands(cli) -> None:
+    from dsbench.cli import SEED
+
     hw = cli.add_parser("hardware", help="run a DS policy on a UR5e (ur_rtde) behind a safety envelope; record demos",
                         description="The UR5e hardware runner (plugin ur_rtde). See plugins/ur_rtde/README.md, "
                                     "'Running on a UR5e', before the first run.")
     hw.set_defaults(func=lambda args: hw.print_help() or 0)
-    sub = hw.add_subparsers(dest="hardware_command", metavar="ACTION")
+    sub = hw.add_subparsers(dest="hardware_command", metavar="ACTION", help="`dsbench hardware ACTION --help` for its options")
 
     p = sub.add_parser("run", help="execute a model on the arm (or --backend sim) towards a streamed target",
                        description="Command xd = f(x - x*(t)) + xd*(t) at 500 Hz through the safety envelope. "
@@ -58,7 +60,7 @@ def add_commands(cli) -> None:
     p.add_argument("--sim-start", type=int, default=0, help="sim: start 0-7 of the task (default 0)")
     p.add_argument("--sim-noise", type=float, default=0.0, help="sim: stream position noise std, m (default 0)")
     p.add_argument("--sim-dropout", type=float, default=0.0, help="sim: fraction of stream samples lost")
-    p.add_argument("--seed", type=int, default=0, help="sim: seed of the target motion and the stream noise")
+    p.add_argument("--seed", type=SEED, default=0, help="sim: seed of the target motion and the stream noise")
     p.add_argument("--gui", action="store_true", help="sim: show the PyBullet GUI")
     p.set_defaults(func=cmd_run)
 
@@ -67,7 +69,7 @@ def add_commands(cli) -> None:
                                    "ur_rtde's file recording (timestamp, actual_q_*, actual_TCP_pose_*), as "
                                    "DIR/demo_000.csv, ... (numbering continues after existing demos). Load them "
                                    "with dsbench.ur5e.datasets.load_recordings or `dsbench validate DIR`.")
-    p.add_argument("--robot-ip", required=True)
+    p.add_argument("--robot-ip", required=True, help="the UR controller's address")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--frequency", type=float, default=500.0, help="recording rate in Hz (default 500)")
     p.set_defaults(func=cmd_record)
@@ -97,6 +99,9 @@ def _load_learner(args):
     else:
         path = Path(args.model)
     learner = load_model(path)
+    from dsbench_ur_rtde.selection import refuse_reference
+
+    refuse_reference(learner, path)  # the oracle never runs on an arm
     if learner.dim_ not in (3, 6):
         raise DsbenchError(f"model {path} has dimension {learner.dim_}; the arm needs a 3-D position or 6-D pose model")
     demos = None

@@ -44,7 +44,7 @@ from dsbench.robot.base import Robot, SafetyStatus
 from dsbench.ur5e.model import DEFAULT_TCP_OFFSET, kinematic_guard
 
 #: the box of the PyBullet scenes (their goals and documented starts with 10 cm to spare), base frame, m
-SIM_WORKSPACE = ((-0.80, -0.45, -0.10), (-0.20, 0.20, 0.60))
+SIM_WORKSPACE = ((-1.00, -0.60, -0.10), (-0.20, 0.20, 0.65))
 
 
 @dataclass(frozen=True)

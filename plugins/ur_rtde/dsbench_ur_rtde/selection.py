@@ -10,7 +10,10 @@ choice is always made on the store's rows: for a file ``leaderboards/NAME.csv`` 
 The task ``ur5e/grasp`` covers the rows of the datasets ``ur5e/grasp`` and ``ur5e/grasp-pose`` (a
 dataset name ending in ``-pose`` alone covers itself). The best row has the best value of the
 metric (default ``task_success``; the evaluator's ``higher_is_better`` decides the direction),
-ties broken by ``task_time`` then ``task_pos_err`` (lower is better).
+ties broken by ``task_time`` then ``task_pos_err`` (lower is better). Reference policies that are
+not learned and must never drive an arm (a learner class with ``hardware = False``, like the UR5e
+``oracle`` that knows the simulated scene) are listed in leaderboards but never picked, and
+:func:`refuse_reference` refuses their model files given with ``-m``.
 """
 
 from __future__ import annotations
@@ -60,6 +63,23 @@ def results_folder(path) -> Path:
                        "give the results folder itself")
 
 
+def hardware_allowed(learner_name: str) -> bool:
+    """False for a registered learner flagged ``hardware = False`` (or ``oracle = True``)."""
+    from dsbench import registry
+
+    if learner_name not in registry.learners():
+        return True  # not installed: loading its model fails with its own message
+    cls = registry.learners().get(learner_name)
+    return getattr(cls, "hardware", True) is not False and not getattr(cls, "oracle", False)
+
+
+def refuse_reference(learner, path) -> None:
+    """Raise for a loaded model of a reference policy (``hardware = False``): it never goes on an arm."""
+    if getattr(learner, "hardware", True) is False or getattr(learner, "oracle", False):
+        raise DsbenchError(f"model {path} is the {learner.name!r} reference policy, which knows the simulated scene "
+                           "and is not a learned policy: it never runs on hardware (pick a learner's model)")
+
+
 def task_datasets(task: str) -> list[str]:
     return [task] if task.endswith("-pose") else [task, f"{task}-pose"]
 
@@ -82,6 +102,8 @@ def pick_best(leaderboard, task: str, metric: str | None = None) -> Choice:
     higher = evaluators.get(metric).higher_is_better if metric in evaluators else False
     candidates = []
     for _, row in ok.iterrows():
+        if not hardware_allowed(str(row["learner"])):
+            continue  # a reference (the oracle): in the leaderboard, never on the arm
         value = float(row[metric])
         model = str(row.get("model") or "")
         if math.isnan(value) or not model or not (root / model).is_file():

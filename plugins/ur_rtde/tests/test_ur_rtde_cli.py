@@ -165,12 +165,14 @@ def test_udp_stream_loopback_format_freeze_and_stats():
 
 def test_goal_beyond_the_box_is_braked_at_its_face():
     """A target inside the box next to its face: the TCP stops at the face (inside), never beyond it."""
-    from ur_rtde_fakes import FaultyArm, policy, stream
+    from ur_rtde_fakes import START, policy, stream
+
+    from dsbench.testing import KinematicArm
 
     env = Envelope(cycle_budget=0.05)
     goal = GOAL.copy()
     goal[2] = env.workspace.lo[2] + env.margin + 1e-4  # at the soft boundary
-    arm = FaultyArm()
+    arm = KinematicArm(START)
     with arm:
         report = run_session(arm, policy(8.0), stream(goal), env, duration=1.5, stop_at_goal=False)
     rows = report.runlog.data[: report.cycles]

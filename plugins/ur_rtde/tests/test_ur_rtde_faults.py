@@ -8,8 +8,9 @@ from argparse import Namespace
 
 import numpy as np
 import pytest
-from ur_rtde_fakes import GOAL, Faulty, FaultyArm, check_envelope, policy, record_sim_commands, stream
+from ur_rtde_fakes import GOAL, START, Faulty, check_envelope, policy, record_sim_commands, stream
 
+from dsbench.testing import KinematicArm
 from dsbench_ur_rtde.envelope import Envelope
 from dsbench_ur_rtde.session import run_session
 from dsbench_ur_rtde.targets import UDPTarget, packet
@@ -51,7 +52,7 @@ def test_target_faults_hold_the_arm(kind, seed):
     at = float(rng.uniform(0.08, 0.16))
     length = float(rng.uniform(0.15, 0.22))
     source = Faulty(stream(GOAL), kind, at=at, length=length, size=float(rng.uniform(0.05, 0.3)))
-    arm = FaultyArm()
+    arm = KinematicArm(START)
     with arm:
         report = run_session(arm, policy(), source, ENV, duration=DURATION)
     rows = _rows(report)
@@ -84,7 +85,7 @@ def test_robot_faults_stop_the_arm_within_one_cycle(kind, seed):
     rng = np.random.default_rng([seed, 7, list(TERMINAL).index(kind)])
     k = int(rng.integers(30, 150))
     faults = {k + i: "slow" for i in range(ENV.max_overruns)} if kind == "slow" else {k: kind}
-    arm = FaultyArm(faults=faults)
+    arm = KinematicArm(START, faults=faults)
     with arm:
         report = run_session(arm, policy(), stream(GOAL), ENV, duration=DURATION)
     rows = _rows(report)
@@ -103,7 +104,7 @@ def test_robot_faults_stop_the_arm_within_one_cycle(kind, seed):
 @pytest.mark.parametrize("seed", range(5))
 def test_a_single_slow_cycle_is_counted_not_fatal(seed):
     k = 40 + 17 * seed
-    arm = FaultyArm(faults={k: "slow"})
+    arm = KinematicArm(START, faults={k: "slow"})
     with arm:
         report = run_session(arm, policy(), stream(GOAL), ENV, duration=0.2)
     check_envelope(report, _rows(report), arm.calls, ENV, DT)
@@ -132,7 +133,7 @@ def test_malformed_udp_packets_hold_the_arm(seed):
         if k == k_bad:
             tx.sendto(BAD_PACKETS[seed], ("127.0.0.1", target.port))
 
-    arm = FaultyArm(on_wait=sender)
+    arm = KinematicArm(START, on_wait=sender)
     try:
         with arm:
             report = run_session(arm, policy(), target, ENV, duration=0.3)

@@ -1,48 +1,35 @@
-"""Stand-ins for the tests: a recording ur_rtde (the two interface classes), a kinematic Robot with faults,
-faulty target streams, and the envelope checks every run must pass."""
+"""Stand-ins for the tests: a recording ur_rtde (the two interface classes) behind a kinematic arm, faulty
+target streams, and the envelope checks every run must pass. The kinematic Robot with faults is
+dsbench.testing.KinematicArm."""
 
 from __future__ import annotations
 
 import math
-import os
-import signal
 import time
 import types
 
 import numpy as np
 
 from dsbench.pose import PosePolicy
-from dsbench.robot import Robot, SafetyStatus, rotations
+from dsbench.robot import rotations
+from dsbench.testing import KinematicArm, LinearPolicy
 
 START = np.array([-0.45, -0.10, 0.30, 2.2214, 2.2214, 0.0])  # inside SIM_WORKSPACE, tool down
 GOAL = np.array([-0.55, -0.15, 0.22, 2.0, 2.3, 0.2])
 
 
-class Fixed:
-    """ẋ = A x: a stand-in learner (6-D, dim_ set) for loops whose certificate is not under test."""
-
-    def __init__(self, A):
-        self.A = np.asarray(A, dtype=float)
-        self.dim_ = self.A.shape[0]
-
-    def predict(self, x):
-        return np.asarray(x) @ self.A.T
-
-
 def policy(gain: float = 2.0) -> PosePolicy:
-    return PosePolicy(Fixed(-gain * np.eye(6)))
+    return PosePolicy(LinearPolicy(-gain * np.eye(6)))
 
 
 # -- ur_rtde ----------------------------------------------------------------------------------------
 class FakeController:
-    """The arm behind the two interfaces: kinematic TCP that follows speedL with its acceleration."""
+    """The controller behind the two interfaces; its arm is a KinematicArm (follows speedL with its acceleration)."""
 
     def __init__(self, pose=START, period=0.002):
         self.calls: list[tuple] = []
-        self.pose = np.array(pose, dtype=float)
-        self.twist = np.zeros(6)
-        self.target = np.zeros(6)
-        self.acc = 1.0
+        self.arm = KinematicArm(pose, period=period)
+        self.arm.connect()
         self.t = 100.0  # controller clock, not from 0
         self.period = period
         self.safety_mode = 1
@@ -59,16 +46,12 @@ class FakeController:
         if name in self.fail:
             raise self.fail[name]
 
+    @property
+    def pose(self) -> np.ndarray:
+        return self.arm.tcp_pose()
+
     def step(self):
-        step = self.acc * self.period
-        for part in (slice(0, 3), slice(3, 6)):
-            d = self.target[part] - self.twist[part]
-            n = np.linalg.norm(d)
-            self.twist[part] += d if n <= step else d * step / n
-        m = rotations.pose_to_matrix(self.pose)
-        m[:3, 3] += self.twist[:3] * self.period
-        m[:3, :3] = rotations.rotvec_to_matrix(self.twist[3:] * self.period) @ m[:3, :3]
-        self.pose = rotations.matrix_to_pose(m)
+        self.arm.wait_period()
         self.t += self.period
         self.waits += 1
         if self.on_wait is not None:
@@ -101,8 +84,7 @@ def fake_rtde(controller: FakeController):
 
         def speedL(self, xd, acceleration=0.25, time=0.0):
             c.record("speedL", list(xd), acceleration, time)
-            c.target = np.array(xd, dtype=float)
-            c.acc = acceleration
+            c.arm.speed_l(xd, acceleration)
             return True
 
         def servoL(self, pose, speed, acceleration, time, lookahead, gain):
@@ -111,7 +93,7 @@ def fake_rtde(controller: FakeController):
 
         def speedStop(self, a=10.0):
             c.record("speedStop", a)
-            c.target = np.zeros(6)
+            c.arm.speed_l(np.zeros(6), c.arm.acc)
             return True
 
         def servoStop(self, a=10.0):
@@ -150,7 +132,7 @@ def fake_rtde(controller: FakeController):
             return c.pose.tolist()
 
         def getActualTCPSpeed(self):
-            return c.twist.tolist()
+            return c.arm.tcp_speed().tolist()
 
         def getActualQ(self):
             return [0.0] * 6
@@ -193,105 +175,6 @@ def fake_rtde(controller: FakeController):
     control = types.SimpleNamespace(RTDEControlInterface=RTDEControlInterface)
     receive = types.SimpleNamespace(RTDEReceiveInterface=RTDEReceiveInterface)
     return control, receive
-
-
-# -- a light Robot with faults ---------------------------------------------------------------------
-class FaultyArm(Robot):
-    """Kinematic UR-like arm (speedL with its acceleration ramp) that can be told to misbehave at cycle k.
-
-    ``faults``: {cycle: kind} with kind in protective_stop, raise, nan_state, slow, sigterm.
-    ``calls`` records ("speed_l", cycle, twist), ("stop", cycle), ("wait", cycle).
-    """
-
-    def __init__(self, pose=START, faults=None, on_wait=None, slow_s=0.03):
-        self.pose0 = np.asarray(pose, dtype=float)
-        self.faults = dict(faults or {})
-        self.on_wait = on_wait
-        self.slow_s = slow_s
-        self._on = False
-
-    @property
-    def connected(self):
-        return self._on
-
-    def connect(self):
-        if self._on:
-            return
-        self._on, self.k = True, 0
-        self.m = rotations.pose_to_matrix(self.pose0)
-        self.twist, self.target, self.acc = np.zeros(6), np.zeros(6), 1.0
-        self.status = SafetyStatus.NORMAL
-        self.calls = []
-
-    def disconnect(self):
-        self._on = False
-
-    def time(self):
-        return self.k * self.period
-
-    def tcp_pose(self):
-        kind = self.faults.get(self.k)
-        if kind == "raise":
-            raise RuntimeError("RTDE receive interface lost the connection")
-        if kind == "slow":
-            time.sleep(self.slow_s)
-        if kind == "sigterm":
-            os.kill(os.getpid(), signal.SIGTERM)
-        pose = rotations.matrix_to_pose(self.m)
-        if kind == "nan_state":
-            pose[1] = math.nan
-        return pose
-
-    def tcp_speed(self):
-        return self.twist.copy()
-
-    def joint_positions(self):
-        return np.zeros(6)
-
-    def joint_velocities(self):
-        return np.zeros(6)
-
-    def safety_status(self):
-        return self.status
-
-    def speed_l(self, xd, acceleration=0.5):
-        self.calls.append(("speed_l", self.k, np.array(xd, dtype=float)))
-        self.target, self.acc = np.array(xd, dtype=float), acceleration
-
-    def servo_l(self, pose, *, lookahead_time=0.1):
-        raise AssertionError("the runner must not use servo_l")
-
-    def stop(self, acceleration=2.0):
-        self.calls.append(("stop", self.k))
-        self.target, self.acc = np.zeros(6), acceleration
-
-    def unlock_protective_stop(self):
-        self.status = SafetyStatus.NORMAL
-
-    def gripper_open(self):
-        pass
-
-    def gripper_close(self):
-        pass
-
-    def wait_period(self):
-        self.calls.append(("wait", self.k))
-        if self.status is SafetyStatus.NORMAL:
-            step = self.acc * self.period
-            for part in (slice(0, 3), slice(3, 6)):
-                d = self.target[part] - self.twist[part]
-                n = np.linalg.norm(d)
-                self.twist[part] += d if n <= step else d * step / n
-        else:
-            self.twist[:] = 0.0
-        self.m[:3, 3] += self.twist[:3] * self.period
-        self.m[:3, :3] = rotations.rotvec_to_matrix(self.twist[3:] * self.period) @ self.m[:3, :3]
-        if self.faults.get(self.k) == "protective_stop":
-            self.status = SafetyStatus.PROTECTIVE_STOP
-            self.twist[:] = 0.0
-        self.k += 1
-        if self.on_wait is not None:
-            self.on_wait(self.k)
 
 
 class Faulty:
@@ -352,7 +235,7 @@ def check_envelope(report, log_rows, arm_calls, env, period):
 
 
 def record_sim_commands(robot, period=0.002):
-    """Record the UR5eSim's speed_l / stop calls as FaultyArm does (its stop is a speed_l(0): kept apart)."""
+    """Record the UR5eSim's speed_l / stop calls as KinematicArm does (its stop is a speed_l(0): kept apart)."""
     calls = []
     speed_l = robot.speed_l
 

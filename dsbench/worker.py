@@ -1,0 +1,61 @@
+"""One job, wherever it runs (a worker process here, a Ray task on a cluster): fit, score, report.
+
+Executors call :func:`execute`; the driver (:mod:`dsbench.runner`) turns what it returns into a row.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+from dsbench import registry
+from dsbench.runner import load_dataset
+
+
+def fit_and_evaluate(learner_name: str, params: dict, dataset: str, seed: int, evaluators=None):
+    """Fit one learner on one dataset and score it; returns (learner, demos, fit_s, metrics, details),
+    ``details`` being the evaluators' per-run records (``Evaluation.details``)."""
+    from dsbench.evaluation import Evaluation
+
+    demos = load_dataset(dataset)
+    cls = registry.learners().get(learner_name)
+    kwargs = dict(params)
+    if "seed" in cls._param_names() and "seed" not in kwargs:
+        kwargs["seed"] = seed
+    learner = cls(**kwargs)
+    t0 = time.perf_counter()
+    learner.fit(demos)
+    fit_s = time.perf_counter() - t0
+    evs = evaluators if evaluators is not None else {n: registry.evaluators().get(n) for n in registry.evaluators()}
+    evaluation = Evaluation(learner, demos, seed=seed, fit_s=fit_s)
+    metrics = evaluation.run(evs)
+    return learner, demos, fit_s, metrics, evaluation.details
+
+
+def execute(job: dict) -> dict:
+    """Run one job (a Job as a dict); never raises. The model comes back as bytes so that a
+    worker on another machine needs no shared disk."""
+    try:
+        learner, demos, fit_s, metrics, details = fit_and_evaluate(job["learner"], job["params"], job["dataset"], job["seed"])
+        with tempfile.TemporaryDirectory() as tmp:
+            path = learner.save(Path(tmp) / "model.npz")
+            model = path.read_bytes()
+        return {"status": "ok", "metrics": metrics, "fit_s": fit_s, "model_bytes": model,
+                "params_full": learner.get_params(), "units": list(demos.units), "n_demos": len(demos),
+                "details": details}
+    except Exception as exc:  # the driver turns this into a failed row
+        return {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+
+
+def warm_up() -> None:
+    """Pay imports and numba compilation (tslearn's DTW) before a worker's first job is timed."""
+    import numpy as np
+
+    from dsbench import metrics
+
+    warm = np.zeros((3, 2))
+    metrics.dtw(warm, warm)
+    metrics.frechet(warm, warm)
+    registry.registries()
