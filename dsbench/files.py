@@ -31,6 +31,13 @@ def atomic_write(path, write) -> None:
         raise
 
 
+
+def atomic_write_text(path, text: str) -> Path:
+    """``atomic_write`` of a text (UTF-8); returns the path."""
+    atomic_write(path, lambda f: f.write(text.encode()))
+    return Path(path)
+
+
 def _umask() -> int:
     # the only way to read the umask is to set it; the stand-in meanwhile is the strict 077, never a looser one
     mask = os.umask(0o077)

@@ -1,7 +1,6 @@
 """The results cache keys on what changes a result: the code itself, the data, the job; never on
 version strings alone, and never on how a path was spelled."""
 
-import os
 
 import pandas as pd
 

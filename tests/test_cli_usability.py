@@ -4,7 +4,6 @@ honest exit statuses, valid JSON, quiet broken pipes, --version, help everywhere
 import argparse
 import io
 import json
-import os
 import subprocess
 import sys
 

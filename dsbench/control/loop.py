@@ -23,7 +23,6 @@ with :func:`dsbench.ur5e.datasets.load_recordings` like a demonstration.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,6 +32,7 @@ from dsbench.control.safety import AccelerationLimit, SafetyStop, SpeedLimit
 from dsbench.control.target import FilterConfig, TargetEstimator
 from dsbench.robot import rotations
 from dsbench.robot.base import SafetyStatus
+from dsbench.files import atomic_write_text
 
 
 @dataclass(frozen=True)
@@ -129,10 +129,7 @@ class Trace:
         for row in self.data:
             values = ",".join(f"{v:.6f}" for v in row[1:]).replace("-0.000000", "0.000000")
             lines.append(f"{row[0] - t0:.3f},{values}")
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_text("\n".join(lines) + "\n")
-        tmp.replace(path)
-        return path
+        return atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 class ControlLoop:

@@ -12,7 +12,6 @@ cylinders that also serve as collision and visual shapes (plausible, not measure
 from __future__ import annotations
 
 import math
-import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 
 from dsbench.control.safety import KinematicGuard
 from dsbench.robot.rotations import matrix_to_rotvec
+from dsbench.files import atomic_write_text
 
 # Official UR5e DH parameters (m, rad): T_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)
 DH_D = np.array([0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996])
@@ -234,9 +234,7 @@ def write_urdf(tcp_offset: float = DEFAULT_TCP_OFFSET, folder: Path | None = Non
     text = urdf(tcp_offset)
     path = folder / f"ur5e_tcp{tcp_offset:.6f}.urdf"
     if not path.is_file() or path.read_text() != text:
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")  # concurrent writers never share a temp file
-        tmp.write_text(text)
-        tmp.replace(path)
+        atomic_write_text(path, text)  # concurrent writers each use their own temporary file
     return path
 
 

@@ -11,7 +11,6 @@ is exact): a recording regenerated with the same command is byte-identical.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +21,7 @@ from dsbench.ur5e import model
 from dsbench.ur5e.demonstrator import Reference, SliderControls, Style, scripted_demo, teleop_demo
 from dsbench.ur5e.scenes import SCENES, DockingScene, TargetMotion
 from dsbench.ur5e.sim import UR5eSim
+from dsbench.files import atomic_write_text
 
 Q_COLUMNS = [f"actual_q_{i}" for i in range(6)]
 TCP_COLUMNS = [f"actual_TCP_pose_{i}" for i in range(6)]
@@ -58,10 +58,7 @@ class Recorder:
         lines = [",".join(COLUMNS)]
         for row in table:
             lines.append(f"{row[0]:.3f}," + ",".join(_fmt(v) for v in row[1:]))
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_text("\n".join(lines) + "\n")
-        tmp.replace(path)
-        return path
+        return atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 def _fmt(v: float) -> str:

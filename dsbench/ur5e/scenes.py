@@ -40,7 +40,6 @@ from __future__ import annotations
 import abc
 import hashlib
 import math
-import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,6 +49,7 @@ import numpy as np
 from dsbench.robot import rotations
 from dsbench.ur5e.demonstrator import min_jerk
 from dsbench.ur5e.sim import UR5eSim
+from dsbench.files import atomic_write_text
 
 HANDLE_HEIGHT = 0.05  # handle bar axis above the face it stands on (m)
 HANDLE_RADIUS = 0.01
@@ -140,9 +140,7 @@ def load_satellite(robot: UR5eSim, spec: SatelliteSpec, pose: np.ndarray) -> int
     text = satellite_urdf(spec)
     path = folder / f"satellite_{hashlib.sha256(text.encode()).hexdigest()[:12]}.urdf"
     if not path.is_file():
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
+        atomic_write_text(path, text)
     body = pb.loadURDF(str(path), useFixedBase=True, physicsClientId=robot.client)
     set_body_pose(robot, body, pose)
     return body
