@@ -29,7 +29,7 @@ class Style:
 
     duration: tuple = (1.8, 2.6)  # s, of the reference motion
     distance: tuple = (0.22, 0.34)  # m, start from goal
-    cone_deg: float = 35.0  # starts lie within this angle of the approach axis
+    cone_deg: float = 35.0  # starts lie within this angle of the task's start axis (tasks.start_axis)
     turn_deg: tuple = (8.0, 25.0)  # start orientation away from the goal's
     via_lateral: float = 0.06  # m, via-point off the straight line at most
     pre_distance: tuple = (0.03, 0.06)  # m, pre-goal point on the approach axis
@@ -96,9 +96,13 @@ class Reference:
         return state
 
     @classmethod
-    def random(cls, approach: np.ndarray, rng: np.random.Generator, style: Style) -> "Reference":
+    def random(cls, approach: np.ndarray, rng: np.random.Generator, style: Style,
+               start_axis: np.ndarray | None = None) -> "Reference":
+        """A demonstration starting in the cone round ``start_axis`` (default: the approach axis),
+        coming in along the approach axis for the last few cm."""
         approach = approach / np.linalg.norm(approach)
-        start = _in_cone(approach, math.radians(style.cone_deg), rng) * rng.uniform(*style.distance)
+        cone = approach if start_axis is None else np.asarray(start_axis, dtype=float) / np.linalg.norm(start_axis)
+        start = _in_cone(cone, math.radians(style.cone_deg), rng) * rng.uniform(*style.distance)
         pre = approach * rng.uniform(*style.pre_distance) + rng.normal(scale=0.003, size=3)
         via = (start + pre) / 2 + _perpendicular(start - pre, rng) * rng.uniform(0, style.via_lateral)
         turn_axis = rng.normal(size=3)

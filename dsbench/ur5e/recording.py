@@ -16,12 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from dsbench.errors import DsbenchError
+from dsbench.files import atomic_write_text
 from dsbench.robot import rotations
 from dsbench.ur5e import model
 from dsbench.ur5e.demonstrator import Reference, SliderControls, Style, scripted_demo, teleop_demo
 from dsbench.ur5e.scenes import SCENES, DockingScene, TargetMotion
 from dsbench.ur5e.sim import UR5eSim
-from dsbench.files import atomic_write_text
+from dsbench.ur5e.tasks import start_axis
 
 Q_COLUMNS = [f"actual_q_{i}" for i in range(6)]
 TCP_COLUMNS = [f"actual_TCP_pose_{i}" for i in range(6)]
@@ -86,7 +87,7 @@ def scripted_recording(task: str, seed: int, index: int, *, gui: bool = False,
         robot.connect()
         try:
             scene = build_scene(task, robot, rng)
-            reference = Reference.random(scene.approach, rng, style)
+            reference = Reference.random(scene.approach, rng, style, start_axis=start_axis(task))
             recorder = Recorder(robot, scene)
             if scripted_demo(robot, scene, reference, style, recorder.sample):
                 return recorder

@@ -103,14 +103,26 @@ def approach(task: str) -> np.ndarray:
     return {"ur5e/grasp": GraspScene.approach, "ur5e/docking": DockingScene.approach}[task]
 
 
-def starts(task: str) -> np.ndarray:
-    """The eight documented starts (8, 6) of a task: [position (m), rotation vector (rad)] in the goal frame."""
+def _start_frame(task: str) -> tuple[np.ndarray, np.ndarray]:
+    """(the start ring's axis, the unit vector across it pointing away from the robot base), goal frame."""
     a = approach(task) / np.linalg.norm(approach(task))
     goal = GOALS[task]
     base = np.linalg.inv(goal) @ np.array([0.0, 0.0, model.DH_D[0], 1.0])  # the shoulder, in the goal frame
     away = a * (base[:3] @ a) - base[:3]
     away /= np.linalg.norm(away)
     axis = rotations.rotvec_to_matrix(np.cross(a, away) * START_LEAN[task]) @ a
+    return axis, away
+
+
+def start_axis(task: str) -> np.ndarray:
+    """The axis the documented starts lie round (goal frame); the scripted demonstrations start
+    round it too, so that the starts lie in the demonstrated region."""
+    return _start_frame(task)[0]
+
+
+def starts(task: str) -> np.ndarray:
+    """The eight documented starts (8, 6) of a task: [position (m), rotation vector (rad)] in the goal frame."""
+    axis, away = _start_frame(task)
     u = away - axis * (away @ axis)
     u /= np.linalg.norm(u)
     w = np.cross(axis, u)
