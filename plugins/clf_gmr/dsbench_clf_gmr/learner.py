@@ -63,6 +63,8 @@ class CLFGMR(Learner):
         "kappa0": "κ₀ of the decrease margin ρ (per normalised length squared)",
         "floor": "η, the eigenvalue floor of every P of V",
         "restore_speed": "scale the corrected velocity back up to the nominal speed",
+        "min_rate": "floor of the exponential decrease rate of V (dV/dt ≤ −2·rate·V), per mean demo duration",
+        "min_cos": "where the correction acts, the corrected velocity makes at least this cosine with −∇V",
         "goal_radius": "radius (normalised) of the blend to the demos' final-approach rate at the goal",
         "max_iter": "L-BFGS iterations per start of the V fit",
         "n_restarts": "starts of the V fit (the best objective wins)",
@@ -71,7 +73,7 @@ class CLFGMR(Learner):
 
     def __init__(self, *, n_components: int = 10, n_asym: int = 3, rho0: float = 1.0, kappa0: float = 0.1,
                  floor: float = 0.1, restore_speed: bool = True, goal_radius: float = 0.1,
-                 max_iter: int = 500, n_restarts: int = 4, seed: int = 0):
+                 min_rate: float = 0.0, min_cos: float = 0.1, max_iter: int = 500, n_restarts: int = 4, seed: int = 0):
         self.n_components = n_components
         self.n_asym = n_asym
         self.rho0 = rho0
@@ -79,6 +81,8 @@ class CLFGMR(Learner):
         self.restore_speed = restore_speed
         self.floor = floor
         self.goal_radius = goal_radius
+        self.min_rate = min_rate
+        self.min_cos = min_cos
         self.max_iter = max_iter
         self.n_restarts = n_restarts
         self.seed = seed
@@ -105,6 +109,7 @@ class CLFGMR(Learner):
         near = np.linalg.norm(xs, axis=1) < self.goal_radius
         rate = -np.einsum("ij,ij->", x[near], xd[near]) / max(np.einsum("ij,ij->", x[near], x[near]), 1e-300)
         self.goal_rate_ = max(rate, 1.0 / duration)
+        self.decay_rate_ = self.min_rate / duration
         self.scale_, self.vscale_ = scale, vscale
         self.dim_ = x.shape[1]
         self._build()
@@ -138,6 +143,7 @@ class CLFGMR(Learner):
         self._rho_s = self.rho0 * self.scale_
         self._goal_rate = -self.goal_rate_
         self._bump = 1.0 / self.goal_radius ** 2
+        self._decay2 = 2.0 * self.decay_rate_
 
     # -- query ----------------------------------------------------------------------------------
     def _fields(self, x: np.ndarray):
@@ -158,10 +164,18 @@ class CLFGMR(Learner):
         fhat = gmr + w * (self._goal_rate * x - gmr)
         return fhat, out[:, d:], z, gp, r2
 
-    def _correction(self, fhat, grad, r2):
-        vdot = np.einsum("ij,ij->i", grad, fhat)
+    def _margin(self, fhat, grad, r2, V):
+        """ρ(x): the paper's margin, raised to 2·decay_rate_·V and to min_cos·‖∇V‖‖f̂‖."""
         n2 = np.einsum("ij,ij->i", grad, grad)
         rho = -self._rho_s * np.expm1(-self.kappa0 * r2) * np.sqrt(n2)
+        rho = np.maximum(rho, self._decay2 * V)
+        if self.min_cos > 0:
+            rho = np.maximum(rho, self.min_cos * np.sqrt(n2 * np.einsum("ij,ij->i", fhat, fhat)))
+        return rho, n2
+
+    def _correction(self, fhat, grad, r2, V):
+        vdot = np.einsum("ij,ij->i", grad, fhat)
+        rho, n2 = self._margin(fhat, grad, r2, V)
         lam = np.maximum(vdot + rho, 0.0)
         np.divide(lam, n2, out=lam, where=n2 > 0)  # ∇V = 0 only at the goal, where lam is 0 already
         u = -lam[:, None] * grad
@@ -198,7 +212,13 @@ class CLFGMR(Learner):
         grad = out[d:]
         vdot = sum(gi * fi for gi, fi in zip(grad, f))
         n2 = sum(gi * gi for gi in grad)
-        lam = vdot - self._rho_s * math.expm1(-self.kappa0 * r2) * math.sqrt(n2)
+        rho = -self._rho_s * math.expm1(-self.kappa0 * r2) * math.sqrt(n2)
+        gp = z[K : K + L]
+        V = float(z[K + L]) + sum(g * g for g in gp.tolist() if g > 0.0)
+        rho = max(rho, self._decay2 * V)
+        if self.min_cos > 0:
+            rho = max(rho, self.min_cos * math.sqrt(n2) * math.sqrt(sum(fi * fi for fi in f)))
+        lam = vdot + rho
         if lam > 0.0 and n2 > 0.0:
             lam /= n2
             fc = [fi - lam * gi for fi, gi in zip(f, grad)]
@@ -214,8 +234,8 @@ class CLFGMR(Learner):
         x = self.check_input(x)
         if len(x) == 1:
             return self._predict_one(x)
-        fhat, grad, _, _, r2 = self._fields(x)
-        return fhat + self._correction(fhat, grad, r2)
+        fhat, grad, z, gp, r2 = self._fields(x)
+        return fhat + self._correction(fhat, grad, r2, self._V(z, gp))
 
     def nominal(self, x):
         """The GMR velocity f̂(x) blended into −goal_rate_·x near the goal, before the correction (data units)."""
@@ -225,13 +245,16 @@ class CLFGMR(Learner):
     def correction(self, x):
         """The stabilising command u(x) = predict(x) − nominal(x) (data units)."""
         x = self.check_input(x)
-        fhat, grad, _, _, r2 = self._fields(x)
-        return self._correction(fhat, grad, r2)
+        fhat, grad, z, gp, r2 = self._fields(x)
+        return self._correction(fhat, grad, r2, self._V(z, gp))
 
     def lyapunov(self, x):
         """V(x) = x̃ᵀP⁰x̃ + Σ_l max(g_l(x̃), 0)², x̃ = x / scale_ (dimensionless)."""
         x = self.check_input(x)
         _, _, z, gp, _ = self._fields(x)
+        return self._V(z, gp)
+
+    def _V(self, z, gp):
         return z[:, self._K + self._L] + np.einsum("ij,ij->i", gp, gp)
 
     def lyapunov_grad(self, x):
@@ -242,8 +265,8 @@ class CLFGMR(Learner):
     def decrease_margin(self, x):
         """ρ(x) in V per time unit: the corrected flow guarantees dV/dt ≤ −ρ(x)."""
         x = self.check_input(x)
-        _, grad, _, _, r2 = self._fields(x)
-        return -self._rho_s * np.expm1(-self.kappa0 * r2) * np.linalg.norm(grad, axis=1)
+        fhat, grad, z, gp, r2 = self._fields(x)
+        return self._margin(fhat, grad, r2, self._V(z, gp))[0]
 
     # -- model files ----------------------------------------------------------------------------
     def state_dict(self):
@@ -251,7 +274,7 @@ class CLFGMR(Learner):
             "gmm_weights": self.gmm_weights_, "gmm_means": self.gmm_means_,
             "gmm_covariances": self.gmm_covariances_, "P": self.P_, "mu": self.mu_,
             "scale": np.array(self.scale_), "vscale": np.array(self.vscale_),
-            "goal_rate": np.array(self.goal_rate_),
+            "goal_rate": np.array(self.goal_rate_), "decay_rate": np.array(self.decay_rate_),
             "objective": np.array(self.objective_),
         }
 
@@ -264,5 +287,6 @@ class CLFGMR(Learner):
         self.scale_ = float(state["scale"])
         self.vscale_ = float(state["vscale"])
         self.goal_rate_ = float(state["goal_rate"])
+        self.decay_rate_ = float(state.get("decay_rate", 0.0))  # 0: a model file from before 0.2.0
         self.objective_ = float(state["objective"])
         self._build()

@@ -8,7 +8,9 @@ where BLAS beats the loop (``_batch``); tests hold the two to each other and to 
 
 Per call both paths first evaluate the goal itself, h(0), g(0) and ∇g(0), with the weights they
 are given (nothing is cached between calls), then for every state x, in the normalised
-coordinates the networks were trained in (x / scale):
+coordinates the networks were trained in (x / scale, coordinate by coordinate: ``scale`` holds
+one length per coordinate, the same within a unit group, so metres and radians are each divided
+by their own; model files before 0.5 hold one number for all):
 
     f̂(x) = h(x) − h(0) − κ ρ(‖x‖) x
     g₀(x) = g(x) − g(0) − ∇g(0)ᵀx          (anchor "tangent"; "value": g(x) − g(0))
@@ -150,8 +152,8 @@ def _icnn(x, ic_W, ic_b, ic_U, edges, d, smooth, grad, z, s, delta):
 
 
 @numba.njit(**_JIT)
-def _evaluate(x, scale, fc_w, fc_b, ic_W, ic_b, ic_U, edges, p, f, fhat, V, grad_v, coef):
-    """f, f̂, V, ∇V and the correction coefficient at the rows of x (data units in and out)."""
+def _evaluate(x, scale, fc_w, fc_b, ic_W, ic_b, ic_U, edges, p, f, fhat, V, grad_v, corr):
+    """f, f̂, V, ∇V and the correction term f̂ − f at the rows of x (data units in and out; scale (dim,))."""
     n, dim = x.shape
     alpha, eps, d, damping, start = p[_ALPHA], p[_EPS], p[_D], p[_DAMPING], p[_START]
     smooth, tangent = p[_SMOOTH] > 0.0, p[_TANGENT] > 0.0
@@ -171,7 +173,7 @@ def _evaluate(x, scale, fc_w, fc_b, ic_W, ic_b, ic_U, edges, p, f, fhat, V, grad
         nx = 0.0
         at_goal = True
         for j in range(dim):
-            xn[j] = x[r, j] / scale
+            xn[j] = x[r, j] / scale[j]
             nx += xn[j] * xn[j]
             at_goal = at_goal and x[r, j] == 0.0
         _fcnn(xn, fc_w, fc_b, h, a, b)
@@ -196,11 +198,11 @@ def _evaluate(x, scale, fc_w, fc_b, ic_W, ic_b, ic_U, edges, p, f, fhat, V, grad
         # ∇V vanishes only at the goal, where f̂ = 0 as well: no correction there, and no 0/0
         c = max(dot + alpha * v, 0.0) / norm2 if norm2 > 0.0 else 0.0
         for j in range(dim):
-            f[r, j] = 0.0 if at_goal else (fhat[r, j] - c * grad_v[r, j]) * scale
-            fhat[r, j] *= scale
-            grad_v[r, j] /= scale
+            f[r, j] = 0.0 if at_goal else (fhat[r, j] - c * grad_v[r, j]) * scale[j]
+            corr[r, j] = c * grad_v[r, j] * scale[j]
+            fhat[r, j] *= scale[j]
+            grad_v[r, j] /= scale[j]
         V[r] = v
-        coef[r] = c * scale * scale
     return f
 
 
@@ -211,7 +213,6 @@ class QueryPath:
                  damping: float = 0.0, anchor: str = "tangent"):
         if anchor not in ANCHORS:
             raise ValueError(f"anchor must be one of {ANCHORS}, got {anchor!r}")
-        self.scale = float(state["scale"])
         layers = int(state["fc_layers"])
         # tuples, not lists: numba unboxes a tuple of arrays in well under a microsecond per call
         self.fc_w = tuple(np.ascontiguousarray(state[f"fc{i}_w"], dtype=float) for i in range(layers))
@@ -223,6 +224,8 @@ class QueryPath:
         self.ic_U = tuple(np.ascontiguousarray(state[f"icnn_U{i}"], dtype=float) for i in range(len(widths)))
         self.edges = np.concatenate([[0], np.cumsum(widths)]).astype(np.int64)  # layer i: units edges[i]:edges[i+1]
         self.dim = self.ic_W.shape[1]
+        # one length per coordinate (0.5); files before 0.5 hold one for all, which broadcasts
+        self.scale = np.ascontiguousarray(np.broadcast_to(np.asarray(state["scale"], dtype=float), (self.dim,)))
         start = float(state["damping_start"]) if "damping_start" in state else 0.0
         self.params = np.array([alpha, eps, d, damping, start, kind == "smooth_relu", anchor == "tangent"], float)
         self.smooth = kind == "smooth_relu"
@@ -233,10 +236,10 @@ class QueryPath:
             return self._batch(x)
         n = len(x)
         f, fhat, grad_v = np.empty((n, self.dim)), np.empty((n, self.dim)), np.empty((n, self.dim))
-        V, coef = np.empty(n), np.empty(n)
+        V, corr = np.empty(n), np.empty((n, self.dim))
         _evaluate(x, self.scale, self.fc_w, self.fc_b, self.ic_W, self.ic_b, self.ic_U, self.edges,
-                  self.params, f, fhat, V, grad_v, coef)
-        return f, fhat, V, grad_v, coef
+                  self.params, f, fhat, V, grad_v, corr)
+        return f, fhat, V, grad_v, corr
 
     def _batch(self, x: np.ndarray):
         """The kernel's expression vectorised over rows (numpy, BLAS), the goal as the last row."""
@@ -278,15 +281,15 @@ class QueryPath:
         c = np.divide(viol, norm2, out=np.zeros(n), where=norm2 > 0.0)
         f = (fhat - c[:, None] * grad_v) * self.scale
         f[~x.any(axis=1)] = 0.0  # the goal stays an exact equilibrium whatever BLAS rounds
-        return f, fhat * self.scale, V, grad_v / self.scale, c * self.scale**2
+        return f, fhat * self.scale, V, grad_v / self.scale, c[:, None] * grad_v * self.scale
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         return self._run(x)[0]
 
     def parts(self, x: np.ndarray) -> dict[str, np.ndarray]:
-        """f̂, V, ∇V, the correction coefficient and f at the rows of x (physical units)."""
-        f, fhat, V, grad_v, coef = self._run(x)
-        return {"nominal": fhat, "V": V, "grad_V": grad_v, "coef": coef, "f": f}
+        """f̂, V, ∇V, the correction term (what the projection subtracts from f̂) and f at the rows of x (data units)."""
+        f, fhat, V, grad_v, corr = self._run(x)
+        return {"nominal": fhat, "V": V, "grad_V": grad_v, "correction": corr, "f": f}
 
     def lyapunov(self, x: np.ndarray) -> np.ndarray:
         return self.parts(x)["V"]

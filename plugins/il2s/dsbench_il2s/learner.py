@@ -36,6 +36,12 @@ TRAIN_DTYPE = "float32"
 #: many of the protocol's time steps one Euler step of the check spans
 PROBES, PROBE_BOX, PROBE_SEED, PROBE_STRIDE = 64, 1.5, 20261213, 4
 
+#: the guide points of a guided fit (``far_field``): drawn half from the protocol's box (the demos'
+#: box enlarged GUIDE_BOX times) and half from the ball round the goal of GUIDE_BALL times the
+#: demos' reach (where a robot's starts lie), seeded by (seed, GUIDE_SEED)
+GUIDE_BOX, GUIDE_BALL, GUIDE_SEED = 1.5, 1.25, 20261215
+FAR_FIELDS = ("auto", "free", "guided")
+
 
 class IL2S(Learner):
     """Stable DS policy: FCNN dynamics projected onto the decrease condition of an ICNN Lyapunov function.
@@ -69,6 +75,19 @@ class IL2S(Learner):
     batch_size    demo points per Adam step
     subsample     keep every k-th demo sample for training (LASA is sampled far denser than it varies)
     seed          seeds initialisation and mini-batch order: training is deterministic
+    far_field     how f̂ is trained away from the demos: "free" (on the demo points alone: h extrapolates
+                  as it likes, and on the UR5e sets every candidate sent probe starts 0.5 m away),
+                  "guided" (also on guide points: states of the protocol's start box and of the ball
+                  of 1.25 times the demos' reach that lie farther than ``guide_gap`` from every demo
+                  sample, with the velocity −k x of the best isotropic linear DS k fitted to the
+                  demos), or "auto": free, then guided if no free candidate brings the probe starts
+                  home (``_returns_home``); ``far_field_`` says which the kept model used
+    guide_gap     how far a guide point keeps from the demos, times the demos' reach (normalised)
+    guide_points  guide points drawn per training point, from each of the two regions (before the
+                  ones near the demos are dropped)
+
+    Coordinates are normalised per unit group (``DemoSet.unit_groups``: metres and radians each by
+    their own largest magnitude) for training, and scaled back in ``predict``.
     """
 
     name = "il2s"
@@ -90,6 +109,9 @@ class IL2S(Learner):
         "batch_size": "demo points per Adam step",
         "subsample": "train on every k-th demo sample",
         "seed": "seeds initialisation and mini-batch order (training is deterministic)",
+        "far_field": '"free", "guided" (guide points away from the demos head home) or "auto" (guided if free strands a probe)',
+        "guide_gap": "how far guide points keep from the demo samples, times the demos' reach",
+        "guide_points": "guide points drawn per training point from each region (box and ball)",
     }
 
     def __init__(
@@ -111,6 +133,9 @@ class IL2S(Learner):
         batch_size: int = 256,
         subsample: int = 4,
         seed: int = 0,
+        far_field: str = "auto",
+        guide_gap: float = 0.15,
+        guide_points: float = 1.0,
     ):
         self.alpha = alpha
         self.eps = eps
@@ -128,31 +153,58 @@ class IL2S(Learner):
         self.batch_size = batch_size
         self.subsample = subsample
         self.seed = seed
+        self.far_field = far_field
+        self.guide_gap = guide_gap
+        self.guide_points = guide_points
 
     # -- training ---------------------------------------------------------------------------
     def _check_params(self) -> None:
         """Refuse bad values before training (the driver calls this before any job starts)."""
         if self.anchor not in (*ANCHORS, "auto"):
             raise ValueError(f"anchor must be one of {(*ANCHORS, 'auto')}, got {self.anchor!r}")
+        if self.far_field not in FAR_FIELDS:
+            raise ValueError(f"far_field must be one of {FAR_FIELDS}, got {self.far_field!r}")
+        if not float(self.guide_gap) >= 0 or not float(self.guide_points) > 0:
+            raise ValueError(f"guide_gap must be >= 0 and guide_points > 0, got {self.guide_gap}, {self.guide_points}")
         for name in ("candidates", "checkpoints", "subsample"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
 
     def fit(self, demos) -> "IL2S":
+        self._check_params()
+        x, xd = _training_points(demos, int(self.subsample))
+        # one length per unit group (metres, radians): a uniform scaling within each keeps the geometry
+        # of V and of the projection, and no unit swamps another (on one-unit data: the largest |x|)
+        scale = _group_scales(x, demos)
+        states, _ = demos.stacked()
+        reach = float(np.sqrt(((states / scale) ** 2).sum(1)).max())  # the demos' reach, normalised
+        start = float(self.damping_radius) * reach
+        modes = {"free": (False,), "guided": (True,), "auto": (False, True)}[self.far_field]
+        for guided in modes:
+            X, Y = x / scale, xd / scale
+            if guided:
+                gx, gv = _guide_points(demos, X, scale, reach, float(self.guide_gap), float(self.guide_points),
+                                       int(self.seed))
+                X, Y = np.concatenate([X, gx]), np.concatenate([Y, gv])
+            picked = self._train_and_select(X, Y, len(x), scale, start, demos)
+            if picked[0]["selection_home"].max() == 1:  # a snapshot brings every probe start home
+                break
+        state, self.loss_history_ = picked
+        self._set_state({**state, "far_field_guided": np.array(guided)})
+        self.dim_ = x.shape[1]
+        return self
+
+    def _train_and_select(self, X, Y, n_demo: int, scale, start, demos):
+        """Train the candidates on normalised points (X, Y), the demos' first n_demo rows (guide points after
+        them); the kept snapshot's state and its loss history."""
         import torch
         from tqdm.auto import tqdm
 
         from dsbench_il2s.networks import StableDynamics
 
-        self._check_params()
         inits = int(self.candidates)
         epochs = int(self.epochs)
         marks = _checkpoints(epochs, int(self.checkpoints))
-        x, xd = _training_points(demos, int(self.subsample))
-        # one scale for all axes: a uniform scaling keeps the geometry of V and of the projection
-        scale = max(float(np.abs(x).max()), 1e-12)
-        states, _ = demos.stacked()
-        start = float(self.damping_radius) * float(np.sqrt((states * states).sum(1)).max()) / scale
         anchors = ANCHORS if self.anchor == "auto" else (self.anchor,)
         # copy k: initialisation k // len(anchors), anchor k % len(anchors) (each anchor from the same start)
         plan = [(i, a) for i in range(inits) for a in anchors]
@@ -163,13 +215,14 @@ class IL2S(Learner):
         # flushing them to zero made Angle's fit 2.8x faster (and stays deterministic)
         torch.set_flush_denormal(True)
         try:
-            X = torch.from_numpy(x / scale).to(getattr(torch, TRAIN_DTYPE))
-            Y = torch.from_numpy(xd / scale).to(getattr(torch, TRAIN_DTYPE))
-            # a loss of order one whatever the data's speed, so one learning rate fits all sets
-            weight = 1.0 / float((Y * Y).sum(1).mean().clamp_min(1e-24))
+            X = torch.from_numpy(X).to(getattr(torch, TRAIN_DTYPE))
+            Y = torch.from_numpy(Y).to(getattr(torch, TRAIN_DTYPE))
+            # a loss of order one whatever the data's speed, so one learning rate fits all sets; from the
+            # demo points alone (guide points add to the loss, they do not rescale it)
+            weight = 1.0 / float((Y[:n_demo] * Y[:n_demo]).sum(1).mean().clamp_min(1e-24))
             common = dict(alpha=float(self.alpha), eps=float(self.eps), d=float(self.d), kind=self.activation,
                           damping=float(self.damping), damping_start=start)
-            model = StableDynamics(x.shape[1], _ints(self.fcnn_widths), _ints(self.icnn_widths),
+            model = StableDynamics(X.shape[1], _ints(self.fcnn_widths), _ints(self.icnn_widths),
                                    anchors=tuple(a for _, a in plan), **common).to(getattr(torch, TRAIN_DTYPE))
             _initialise(model, [i for i, _ in plan], int(self.seed))
             run = _Training(model, X, Y, weight, self)
@@ -199,14 +252,11 @@ class IL2S(Learner):
             if home[m, k]:
                 mark, kept = m, k
                 break
-        # the loss history up to the kept checkpoint (later epochs only appended to it)
-        self.loss_history_ = run.history[kept, : marks[mark]].copy()
         selection = {"selection_scores": scores, "selection_epochs": np.array(marks), "selection_home": home,
                      "selection_tangent": np.array([a == "tangent" for _, a in plan]),
                      "selection_kept": np.array([mark, kept])}
-        self._set_state({**snapshots[mark][kept], **selection})
-        self.dim_ = x.shape[1]
-        return self
+        # the loss history up to the kept checkpoint (later epochs only appended to it)
+        return {**snapshots[mark][kept], **selection}, run.history[kept, : marks[mark]].copy()
 
     # -- queries ----------------------------------------------------------------------------
     def predict(self, x):
@@ -234,7 +284,7 @@ class IL2S(Learner):
         """(term, norm): what the projection subtracts from f̂ at x, and its length; 0 where V already decreases fast enough."""
         x = self.check_input(x)
         parts = self._path.parts(x)
-        term = parts["coef"][:, None] * parts["grad_V"]
+        term = parts["correction"]
         return term, np.linalg.norm(term, axis=1)
 
     # -- model files ------------------------------------------------------------------------
@@ -252,6 +302,8 @@ class IL2S(Learner):
         self._state = state
         #: the anchor the model was trained with ("auto" picks one during fit)
         self.anchor_ = _anchor(state)
+        #: whether the kept model was trained with guide points away from the demos (``far_field``)
+        self.far_field_ = "guided" if bool(state.get("far_field_guided", False)) else "free"
         self._one_shape = (1, np.asarray(state["icnn_W"]).shape[1])
         self._path = self._query_path(state)
 
@@ -350,23 +402,36 @@ def _returns_home(path, demos) -> bool:
 
     PROBES starts drawn (fixed seed) from the demos' bounding box enlarged PROBE_BOX times about
     its centre, rolled out for EXTEND_FACTOR times the longest demo's duration, must all come
-    within CONVERGED_FRACTION of the workspace of the goal. A fit never keeps a candidate
-    that reproduces the demos well but strands a start nearby when another one does not.
+    within CONVERGED_FRACTION of the workspace of the goal in every unit group (protocol v2: metres
+    and radians each against their own group's workspace, never one size across both). A fit never
+    keeps a candidate that reproduces the demos well but strands a start nearby when another one does not.
     """
     from dsbench.evaluation import CONVERGED_FRACTION, EXTEND_FACTOR
 
     lo, hi = demos.bounds
     centre, half = (lo + hi) / 2, (hi - lo) / 2 * PROBE_BOX
     x = centre + np.random.default_rng(PROBE_SEED).uniform(-1, 1, (PROBES, len(lo))) * half
+    # and as many from the ball of the demos' reach round the goal, per unit group: a robot starts at
+    # the demos' distance from any side, not only inside their box (the UR5e grasp starts lie outside it)
+    states, _ = demos.stacked()
+    rng = np.random.default_rng(PROBE_SEED + 1)
+    ball = np.empty((PROBES, len(lo)))
+    for _, idx in demos.unit_groups:
+        u = rng.standard_normal((PROBES, len(idx)))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        reach = np.linalg.norm(states[:, idx], axis=1).max()
+        ball[:, idx] = u * reach * rng.uniform(0, 1, (PROBES, 1)) ** (1 / len(idx))
+    x = np.concatenate([x, ball])
     # the protocol's horizon in PROBE_STRIDE times fewer, longer Euler steps, stopping once all are home
     dt = PROBE_STRIDE * float(np.mean([(d.t[-1] - d.t[0]) / (len(d) - 1) for d in demos]))
-    tolerance = CONVERGED_FRACTION * demos.workspace_size
+    groups = [idx for _, idx in demos.unit_groups]
+    tolerances = CONVERGED_FRACTION * np.asarray(demos.group_workspace_sizes())
     steps = -(-EXTEND_FACTOR * max(len(d) for d in demos) // PROBE_STRIDE)
     with np.errstate(all="ignore"):
         for step in range(1, steps + 1):
             x = x + dt * path.predict(x)
             if step % 50 == 0 or step == steps:
-                if np.all(np.linalg.norm(x, axis=1) <= tolerance):
+                if all(np.all(np.linalg.norm(x[:, idx], axis=1) <= tol) for idx, tol in zip(groups, tolerances)):
                     return True
                 if not np.all(np.isfinite(x)):
                     return False
@@ -378,20 +443,73 @@ def _reproduction_error(path, demos) -> float:
 
     Each demo's start is rolled out as in protocol v1 (``dsbench.rollout.reproduce``); per demo,
     the mean distance from every rollout sample to the nearest demo sample and back, averaged over
-    the demos, in the data's units. Timing-free like DTW, but no alignment to compute.
+    the demos, in the data's units. Timing-free like DTW, but no alignment to compute. With several
+    unit groups (a pose: m and rad) each group is first scaled by the ratio of the first group's
+    workspace size to its own, so an error counts as much in either and the score is in the first unit.
     """
     from scipy.spatial import cKDTree
 
     from dsbench import rollout
 
+    sizes = demos.group_workspace_sizes()
+    weights = None
+    if len(sizes) > 1:
+        weights = np.empty(demos.dim)
+        for (_, idx), size in zip(demos.unit_groups, sizes):
+            weights[idx] = sizes[0] / max(size, 1e-12)
     errors = []
     for r, demo in zip(rollout.reproduce(path.predict, demos), demos):
         if not np.all(np.isfinite(r)):
             return float("inf")
-        there, _ = cKDTree(demo.x).query(r)  # each rollout sample to its nearest demo sample
-        back, _ = cKDTree(r).query(demo.x)
+        x = demo.x
+        if weights is not None:
+            r, x = r * weights, x * weights
+        there, _ = cKDTree(x).query(r)  # each rollout sample to its nearest demo sample
+        back, _ = cKDTree(r).query(x)
         errors.append(0.5 * (there.mean() + back.mean()))
     return float(np.mean(errors))
+
+
+def _group_scales(x: np.ndarray, demos) -> np.ndarray:
+    """One normalising length per coordinate: the largest |x| of its unit group (metres, radians)."""
+    scale = np.empty(x.shape[1])
+    for _, idx in demos.unit_groups:
+        scale[idx] = max(float(np.abs(x[:, idx]).max()), 1e-12)
+    return scale
+
+
+def _guide_points(demos, X: np.ndarray, scale: np.ndarray, reach: float, gap: float, per_point: float,
+                  seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Guide points of a guided fit, normalised: (states, velocities) where the demos say nothing.
+
+    ``per_point`` x len(X) states each from the protocol's start box (the demos' box enlarged
+    GUIDE_BOX times about its centre) and from the ball of GUIDE_BALL x ``reach`` round the goal
+    (the starts of a robot task lie there, not only in the box); those within ``gap`` x ``reach``
+    of a demo sample are dropped, so near the demos only the demos teach f̂. Their velocity is that
+    of the stable linear DS ẋ = A x fitted to the demos (dsbench's ``linear`` baseline: least squares
+    with A + Aᵀ ≺ 0, so it heads home from everywhere, at the demos' pace, and its curvature turns a
+    far start onto the demos' approach direction).
+    """
+    from scipy.spatial import cKDTree
+
+    from dsbench.baseline import LinearDS
+
+    states, _ = demos.stacked()
+    xs = states / scale
+    A = LinearDS().fit(demos).A_
+    A = A * scale[None, :] / scale[:, None]  # in normalised coordinates: S⁻¹ A S
+    rng = np.random.default_rng(np.random.SeedSequence([seed, GUIDE_SEED]))
+    n, dim = max(1, int(round(per_point * len(X)))), X.shape[1]
+    lo, hi = demos.bounds
+    centre, half = (lo + hi) / 2 / scale, (hi - lo) / 2 * GUIDE_BOX / scale
+    box = centre + rng.uniform(-1, 1, (n, dim)) * half
+    u = rng.standard_normal((n, dim))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    ball = u * (GUIDE_BALL * reach * rng.uniform(0, 1, (n, 1)) ** (1 / dim))  # uniform in the ball
+    points = np.concatenate([box, ball])
+    distance, _ = cKDTree(xs).query(points)
+    points = points[distance > gap * reach]
+    return points, points @ A.T
 
 
 def _anchor(state: dict[str, np.ndarray]) -> str:
@@ -422,7 +540,7 @@ def _export(model, k: int, scale: float) -> dict[str, np.ndarray]:
     def out(t) -> np.ndarray:
         return t[k].detach().double().numpy().copy()
 
-    state = {"scale": np.array(scale), "fc_layers": np.array(len(model.nominal.weights))}
+    state = {"scale": np.array(scale, dtype=float), "fc_layers": np.array(len(model.nominal.weights))}
     for i, (w, b) in enumerate(zip(model.nominal.weights, model.nominal.biases)):
         state[f"fc{i}_w"] = out(w)
         state[f"fc{i}_b"] = out(b)[0]

@@ -9,7 +9,7 @@ from dsbench.stability import sample_box
 from dsbench_il2s.learner import IL2S
 from dsbench_il2s.networks import ICNN, StableDynamics, activation
 
-FAST = dict(epochs=60, subsample=10, batch_size=256)
+FAST = dict(epochs=60, subsample=10, batch_size=256, far_field="free")  # 0.4 behaviour: about the method, not the far field
 ONE = dict(candidates=1, checkpoints=1)  # one model, scored once: for tests that are not about the selection
 
 
@@ -147,8 +147,9 @@ def test_decrease_condition_holds_over_three_times_the_demo_box(trained, gshape)
 def test_compiled_query_path_matches_an_autograd_reimplementation(trained, gshape, variant):
     a = trained if variant == "trained" else IL2S(epochs=3, subsample=20, **ONE, **variant).fit(gshape)
     s = {k: torch.from_numpy(np.asarray(v, dtype=float)) for k, v in a.state_dict().items()}
-    scale = float(s["scale"])
-    x = torch.from_numpy(sample_box(gshape, 300, seed=9) / scale).requires_grad_(True)
+    scale = s["scale"]  # one length per coordinate (both LASA axes share theirs)
+    assert scale.shape == (2,) and scale[0] == scale[1]
+    x = torch.from_numpy(sample_box(gshape, 300, seed=9) / scale.numpy()).requires_grad_(True)
 
     def h(x):
         n = int(s["fc_layers"])
@@ -177,11 +178,12 @@ def test_compiled_query_path_matches_an_autograd_reimplementation(trained, gshap
     t = ((r - s["damping_start"]) / (0.25 * s["damping_start"])).clamp(0, 1) if s["damping_start"] > 0 else 1 + 0 * r
     fhat = h(x) - h(zero) - (a.damping * t * t * (3 - 2 * t))[:, None] * x
     coef = torch.relu((grad_v * fhat).sum(1) + a.alpha * V) / (grad_v * grad_v).sum(1)
-    f = (fhat - coef[:, None] * grad_v).detach().numpy() * scale
-    xs = x.detach().numpy() * scale
+    f = (fhat - coef[:, None] * grad_v).detach().numpy()
+    xs = x.detach().numpy() * scale.numpy()
+    f = f * scale.numpy()
     np.testing.assert_allclose(a.predict(xs), f, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(a.lyapunov(xs), V.detach().numpy(), rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(a.lyapunov_gradient(xs), grad_v.numpy() / scale, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(a.lyapunov_gradient(xs), grad_v.numpy() / scale.numpy(), rtol=1e-9, atol=1e-12)
 
 
 def test_training_reduces_the_loss_and_keeps_its_history(trained):
@@ -236,7 +238,7 @@ def test_far_field_pull_acts_only_outside_the_damping_radius(gshape):
     x_all, _ = gshape.stacked()
     reach = np.linalg.norm(x_all, axis=1).max()
     state = model.state_dict()
-    assert float(state["damping_start"]) * float(state["scale"]) == pytest.approx(reach)
+    assert float(state["damping_start"]) * float(state["scale"][0]) == pytest.approx(reach)
     undamped = QueryPath(state, alpha=model.alpha, eps=model.eps, d=model.d, kind=model.activation, damping=0.0)
     rng = np.random.default_rng(11)
     direction = rng.standard_normal((300, 2))
@@ -255,7 +257,7 @@ def test_far_field_pull_acts_only_outside_the_damping_radius(gshape):
 def test_fit_keeps_the_candidate_that_reproduces_the_demos_best(gshape):
     from dsbench_il2s.learner import _reproduction_error
 
-    common = dict(epochs=20, subsample=20, seed=3)
+    common = dict(epochs=20, subsample=20, seed=3, far_field="free")
     auto = IL2S(anchor="auto", candidates=2, checkpoints=3, **common).fit(gshape)
     sel = auto.selection_
     scores = sel["reproduction_error"]
@@ -288,7 +290,7 @@ def test_fit_passes_over_a_candidate_that_strands_a_probe_start(gshape, monkeypa
         return len(calls) > 1
 
     monkeypatch.setattr(module, "_returns_home", first_fails)
-    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4).fit(gshape)
+    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free").fit(gshape)
     sel = model.selection_
     ranked = [np.unravel_index(i, sel["reproduction_error"].shape) for i in np.argsort(sel["reproduction_error"], axis=None)]
     assert len(calls) == 2 and sel["kept"] == ranked[1]
@@ -296,7 +298,7 @@ def test_fit_passes_over_a_candidate_that_strands_a_probe_start(gshape, monkeypa
 
     calls.clear()
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: bool(calls.append(path)))
-    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4).fit(gshape)
+    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free").fit(gshape)
     # none brings the probes home: the best is kept, after at most one check per candidate
     assert model.selection_["kept"] == ranked[0] and len(calls) == 4
 

@@ -25,7 +25,7 @@ from tqdm.auto import tqdm
 from dsbench.errors import ModelFileError
 from dsbench.learner import Learner
 from dsbench_seds.gmr import GMR
-from dsbench_seds.stable_gmm import Mixture, Parameterisation, objective
+from dsbench_seds.stable_gmm import Mixture, Parameterisation, objective, regression
 
 OBJECTIVES = ("mse", "likelihood")
 OPTIMISE = ("dynamics", "all")
@@ -36,6 +36,12 @@ EM_REG = 1e-6
 COV_FLOOR = 1e-2
 #: the initial symmetric parts are clipped to eigenvalues <= −SYM_CEILING (scaled coordinates)
 SYM_CEILING = 0.1
+#: the contraction-rate penalty (``min_rate``) is evaluated at this many states drawn uniformly
+#: in the demos' bounding box (goal included) scaled VIRTUAL_BOX times about its centre, with
+#: this weight next to the velocity error (both in scaled units)
+N_VIRTUAL = 500
+VIRTUAL_BOX = 2.0
+VIRTUAL_WEIGHT = 1.0
 _STATE_KEYS = ("priors", "means", "covs", "A", "cond_covs")
 
 
@@ -51,20 +57,22 @@ class SEDS(Learner):
         "max_iter": "L-BFGS iterations",
         "tol": "L-BFGS relative tolerance on the objective (ftol)",
         "margin": "eigenvalue margin keeping every A_k + A_kᵀ ≺ 0 strictly",
+        "min_rate": "floor of every A_k's contraction rate (−eig of its symmetric part), per mean demo duration",
         "seed": "seeds the EM initialisation",
         "subsample": "fit on every k-th demo sample",
         "verbose": "show the optimiser's progress bar on a terminal",
     }
 
     def __init__(self, *, n_components: int = 8, objective: str = "mse", optimise: str = "dynamics",
-                 max_iter: int = 1000, tol: float = 1e-8, margin: float = 1e-3, seed: int = 0,
-                 subsample: int = 4, verbose: bool = True):
+                 max_iter: int = 1000, tol: float = 1e-8, margin: float = 1e-3, min_rate: float = 0.5,
+                 seed: int = 0, subsample: int = 4, verbose: bool = True):
         self.n_components = n_components
         self.objective = objective
         self.optimise = optimise
         self.max_iter = max_iter
         self.tol = tol
         self.margin = margin
+        self.min_rate = min_rate
         self.seed = seed
         self.subsample = subsample
         self.verbose = verbose
@@ -81,6 +89,8 @@ class SEDS(Learner):
         for key in ("tol", "margin"):
             if not getattr(self, key) > 0:
                 raise ValueError(f"seds: {key} must be positive, got {getattr(self, key)!r}")
+        if isinstance(self.min_rate, bool) or not self.min_rate >= 0:
+            raise ValueError(f"seds: min_rate must be >= 0, got {self.min_rate!r}")
 
     def fit(self, demos) -> "SEDS":
         self._check_params()
@@ -96,6 +106,13 @@ class SEDS(Learner):
         if not (length > 0 and speed > 0):
             raise ValueError("seds: the demos do not move (zero positions or velocities)")
         xs, xds = x / length, xd / speed
+        # the scaled time unit is length / speed; the floor on the contraction rate is per demo duration
+        duration = float(np.mean([dm.t[-1] - dm.t[0] for dm in demos]))
+        rate = float(self.min_rate) * (length / speed) / duration
+        lo, hi = xs.min(0), xs.max(0)
+        lo, hi = np.minimum(lo, 0), np.maximum(hi, 0)
+        rng = np.random.default_rng(self.seed)
+        self._virtual = ((lo + hi) / 2 + rng.uniform(-1, 1, (N_VIRTUAL, d)) * (hi - lo) / 2 * VIRTUAL_BOX, rate)
 
         param = Parameterisation(K, d, self.margin, EM_REG if self.optimise == "dynamics" else COV_FLOOR)
         theta = self._initial_theta(param, xs, xds)
@@ -128,6 +145,8 @@ class SEDS(Learner):
                   free: np.ndarray, label: str):
         """L-BFGS over the entries ``free`` of θ, the others held at theta0."""
         xt, xdt = torch.from_numpy(x), torch.from_numpy(xd)
+        zt = torch.from_numpy(self._virtual[0]); rate = self._virtual[1]
+        z2 = (zt ** 2).sum(1)
         full = theta0.copy()
         last = [float("nan")]
 
@@ -135,6 +154,9 @@ class SEDS(Learner):
             full[free] = z
             t = torch.from_numpy(full).requires_grad_(True)
             loss = objective(param, self.objective, t, xt, xdt)
+            if rate > 0:
+                radial = -(zt * regression(param, t, zt)).sum(1) / z2
+                loss = loss + VIRTUAL_WEIGHT * (torch.relu(rate - radial) ** 2).mean()
             (grad,) = torch.autograd.grad(loss, t)
             last[0] = float(loss.detach())
             return last[0], grad.numpy()[free]
