@@ -74,6 +74,10 @@ def add_commands(cli) -> None:
     p.add_argument("--frequency", type=float, default=500.0, help="recording rate in Hz (default 500)")
     p.set_defaults(func=cmd_record)
 
+    from dsbench_ur_rtde.emulator.cli import add_parser
+
+    add_parser(sub)
+
 
 def _positive(args, *names) -> None:
     for name in names:

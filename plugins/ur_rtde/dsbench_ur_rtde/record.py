@@ -33,7 +33,9 @@ def record_demos(robot_ip: str, out, *, frequency: float = 500.0, modules=None, 
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    robot = RTDERobot(robot_ip, frequency=frequency, modules=modules)
+    # no RTDE watchdog: nothing kicks it while the operator guides the arm, and the controller would stop the
+    # script (and teach mode) 1/20 s after connecting; teach mode commands no motion to stop
+    robot = RTDERobot(robot_ip, frequency=frequency, modules=modules, watchdog_hz=None)
     written: list[Path] = []
     partial = None
     with exit_signals() as signals:

@@ -48,6 +48,9 @@ _STATUS = {1: SafetyStatus.NORMAL, 2: SafetyStatus.NORMAL,  # reduced mode: the 
            3: SafetyStatus.PROTECTIVE_STOP, 5: SafetyStatus.PROTECTIVE_STOP, 12: SafetyStatus.PROTECTIVE_STOP,
            13: SafetyStatus.PROTECTIVE_STOP, 6: SafetyStatus.EMERGENCY_STOP, 7: SafetyStatus.EMERGENCY_STOP}
 ROBOT_MODE_RUNNING = 7  # getRobotMode(): powered, brakes released
+#: s without a new controller timestamp before the state counts as lost: ur_rtde's receive thread keeps
+#: serving its last sample when packages stop coming (a dead link only shows after its 2.5 s read timeout)
+STATE_TIMEOUT = 0.05
 SERVO_GAIN = 300.0
 
 
@@ -78,14 +81,15 @@ class RTDERobot(Robot):
     """A UR e-series arm at ``host``. ``modules`` = (rtde_control, rtde_receive) replaces the import (tests)."""
 
     def __init__(self, host: str, *, frequency: float = 500.0, read_only: bool = False, watchdog_hz: float = 20.0,
-                 gripper_output: int | None = None, modules=None):
-        if not frequency > 0 or not watchdog_hz > 0:
+                 gripper_output: int | None = None, modules=None, state_timeout: float = STATE_TIMEOUT,
+                 clock=_time.monotonic):
+        if not frequency > 0 or not (watchdog_hz is None or watchdog_hz > 0):
             raise DsbenchError(f"frequency and watchdog_hz must be positive, got {frequency}, {watchdog_hz}")
         self.host = str(host)
         self.frequency = float(frequency)
         self.period = 1.0 / self.frequency
         self.read_only = bool(read_only)
-        self.watchdog_hz = float(watchdog_hz)
+        self.watchdog_hz = None if watchdog_hz is None else float(watchdog_hz)  # None: no RTDE watchdog
         self.gripper_output = gripper_output
         self._modules = modules
         self._rx = None
@@ -94,6 +98,10 @@ class RTDERobot(Robot):
         self._t_start = None
         self._next_tick = 0.0
         self._servo = False
+        self.state_timeout = float(state_timeout)
+        self._clock = clock
+        self._last_stamp = None
+        self._stamp_seen = 0.0
 
     # -- lifecycle -------------------------------------------------------------------------
     @property
@@ -108,7 +116,8 @@ class RTDERobot(Robot):
             self._rx = receive.RTDEReceiveInterface(self.host, self.frequency)
             if not self.read_only:
                 self._cx = control.RTDEControlInterface(self.host, self.frequency)
-                self._cx.setWatchdog(self.watchdog_hz)
+                if self.watchdog_hz is not None:
+                    self._cx.setWatchdog(self.watchdog_hz)
                 self._t_start = self._cx.initPeriod()
         except RuntimeError as exc:
             self.disconnect()
@@ -234,10 +243,21 @@ class RTDERobot(Robot):
             if delay > 0:
                 _time.sleep(delay)
             self._next_tick = max(self._next_tick + self.period, _time.perf_counter())
+            self.check_state_fresh()
             return
         self._cx.kickWatchdog()
         self._cx.waitPeriod(self._t_start)
         self._t_start = self._cx.initPeriod()
+        self.check_state_fresh()
+
+    def check_state_fresh(self) -> None:
+        """Raise RTDEError when the controller's timestamp has not advanced for ``state_timeout`` s (host clock)."""
+        stamp, now = float(self._rx.getTimestamp()), self._clock()
+        if stamp != self._last_stamp:
+            self._last_stamp, self._stamp_seen = stamp, now
+        elif now - self._stamp_seen > self.state_timeout:
+            raise RTDEError(f"no new robot state from {self.host} for {(now - self._stamp_seen) * 1e3:.0f} ms "
+                            f"(controller timestamp stuck at {stamp:.3f} s): the RTDE link is lost or delayed")
 
     # -- recording -------------------------------------------------------------------------
     def start_file_recording(self, path, variables=("timestamp", "actual_q", "actual_TCP_pose")) -> None:

@@ -5,7 +5,8 @@ Order: refuse a model without a passing stability certificate is checked by the 
 
 1. preflight (:func:`dsbench_ur_rtde.envelope.preflight`): normal mode, TCP at rest inside the box;
 2. wait up to ``target_wait`` s for a healthy target, no command sent (the watchdog is kicked);
-3. the certificate (:func:`certify`) on the model's training data, or a box round the start;
+3. the certificate (:func:`certify`) on the model's training data, or a box round the start, checked on
+   a helper thread while the control period (and the watchdog's kick) goes on;
 4. :class:`dsbench.control.ControlLoop` with the envelope's hooks on a :class:`GuardedRobot`, under
    SIGINT/SIGTERM handlers that turn the first signal into an exception (later ones are ignored
    until the arm is stopped);
@@ -18,6 +19,7 @@ protective or emergency stop, or a backend error, 130 / 143 interrupted by SIGIN
 from __future__ import annotations
 
 import math
+import threading
 import signal
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -159,7 +161,8 @@ def run_session(robot, policy, source, env: Envelope, *, duration: float, log_pa
             R = rotations.rotvec_to_matrix(pose[3:])
             start_state = policy.state(R, pose[:3], goal[:3, :3], goal[:3, 3])
             if learner is not None:
-                say(certify(learner, demos if demos is not None else box_demos(start_state, policy.dim)))
+                checked = demos if demos is not None else box_demos(start_state, policy.dim)
+                say(_while_keeping_period(guarded, lambda: certify(learner, checked)))
             say(f"start {np.round(pose, 4).tolist()}, goal {np.round(rotations.matrix_to_pose(goal), 4).tolist()}, "
                 f"{np.linalg.norm(start_state[:3]) * 1e3:.0f} mm and {math.degrees(np.linalg.norm(start_state[3:])):.1f}° "
                 f"away; {'DRY RUN: nothing is sent' if dry_run else 'commanding the arm'}")
@@ -221,6 +224,27 @@ def _loop(guarded, policy, target, env, health, events, log, duration, stop_at_g
     if trace.outcome in ("protective_stop", "emergency_stop", "fault"):
         events(guarded.time(), "safety_mode", f"the robot reports {trace.outcome}")
     return trace.outcome
+
+
+def _while_keeping_period(guarded, work):
+    """``work()`` on a helper thread while this one keeps the control period (and so kicks the
+    controller's watchdog, which stops the program after 50 ms without a package): a certificate
+    check takes longer than that. Its result, or its exception, once it is done."""
+    out: dict = {}
+
+    def run():
+        try:
+            out["value"] = work()
+        except BaseException as exc:  # handed to the caller below
+            out["error"] = exc
+
+    thread = threading.Thread(target=run, name="dsbench-certify", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        guarded.wait_period()
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
 
 
 def _safe_stop(guarded) -> None:

@@ -181,3 +181,34 @@ def test_record_demos_in_teach_mode_and_leave_it_on_every_path(tmp_path):
     assert files == [] and not list(tmp_path.glob(".*partial"))  # the unfinished demo is gone
     assert "endTeachMode" in names(c) and names(c)[-3:] == ["stopScript", "control.disconnect", "receive.disconnect"]
     assert sorted(p.name for p in tmp_path.glob("demo_*.csv")) == ["demo_000.csv", "demo_001.csv"]
+
+
+def test_the_watchdog_is_kicked_while_the_certificate_is_checked(monkeypatch):
+    """A certificate check outlasts the controller's 50 ms watchdog: the period goes on meanwhile."""
+    import time
+
+    import dsbench_ur_rtde.session as session
+    from dsbench.baseline import LinearDS
+
+    def slow_certify(learner, demos):
+        time.sleep(0.3)
+        return "certificate ok"
+
+    monkeypatch.setattr(session, "certify", slow_certify)
+    c = FakeController()
+    said = []
+    report = _session(c, learner=LinearDS(), say=said.append)
+    assert report.status == 0 and "certificate ok" in said
+    n = [x for x in names(c) if not x.startswith("get")]
+    before = n[:n.index("speedL")]
+    assert before.count("kickWatchdog") >= 100  # 0.3 s at 500 Hz: never 50 ms without a kick
+
+    def failing_certify(learner, demos):
+        time.sleep(0.1)
+        raise session.DsbenchError("refusing to start: the model's stability certificate fails")
+
+    monkeypatch.setattr(session, "certify", failing_certify)
+    c = FakeController()
+    with pytest.raises(session.DsbenchError, match="certificate fails"):
+        _session(c, learner=LinearDS(), say=said.append)
+    assert "speedL" not in names(c)  # refused on the helper thread: nothing moved
