@@ -116,3 +116,17 @@ def test_a_policy_that_drives_the_arm_into_a_singularity_is_stopped_before_any_v
     # the tripping cycle is recorded, with nothing commanded
     assert np.array_equal(r.trace.command[-1], np.zeros(6))
     assert r.trace.t[-1] - r.trace.t[0] < 9.0
+
+
+def test_the_impact_of_a_collision_is_not_a_speed_violation():
+    from dsbench.control.loop import Limits
+    from dsbench.ur5e.tasks import count_speed_violations
+
+    limits = Limits()
+    v = np.full(10, 0.5 * limits.speed)
+    v[-1] = 1.7 * limits.speed  # the contact launches the TCP in the cycle that trips the stop
+    w = np.zeros(10)
+    assert count_speed_violations(v, w, limits, "collision") == 0
+    assert count_speed_violations(v, w, limits, "timeout") == 1  # any other run: the policy's speed
+    v[3] = 1.1 * limits.speed
+    assert count_speed_violations(v, w, limits, "collision") == 1  # commanded too fast before the contact

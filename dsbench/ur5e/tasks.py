@@ -359,6 +359,15 @@ class _Monitor:
         return False
 
 
+def count_speed_violations(v: np.ndarray, w: np.ndarray, limits: Limits, outcome: str) -> int:
+    """Cycles with the measured TCP speed (v, m/s) or turn rate (w, rad/s) above the loop's limits.
+
+    The cycle that trips a protective stop on contact measures the impact, not the command: the
+    run is a collision already, and the speed the contact gave the TCP is not the policy's."""
+    fast = (v > limits.speed * (1 + LIMIT_TOLERANCE)) | (w > limits.angular_speed * (1 + LIMIT_TOLERANCE))
+    return int(np.sum(fast[:-1] if outcome == "collision" else fast))
+
+
 def _score(task, index, condition, trace: Trace, monitor: _Monitor, setup: _Setup, limits: Limits) -> RunResult:
     t = trace.t
     pose = trace.tcp_pose
@@ -377,10 +386,9 @@ def _score(task, index, condition, trace: Trace, monitor: _Monitor, setup: _Setu
     at_joint_limit = bool(trace.outcome == "protective_stop"
                           and np.any(np.abs(q[-1] + qd[-1] * trace.period) > model.JOINT_LIMIT))
     joint_violations += at_joint_limit
-    speed_violations = int(np.sum((v > limits.speed * (1 + LIMIT_TOLERANCE))
-                                  | (w > limits.angular_speed * (1 + LIMIT_TOLERANCE))))
     success = trace.outcome == "stopped" and not math.isnan(monitor.success_at)
     outcome, reason = classify(trace.outcome, success, at_joint_limit)
+    speed_violations = count_speed_violations(v, w, limits, outcome)
     return RunResult(task=task, start=index, condition=condition, success=success,
                      time_to_success=monitor.success_at if success else math.nan,
                      final_position_error=float(np.linalg.norm(pose[-1, :3] - goal[:3, 3])),

@@ -492,11 +492,9 @@ def _guide_points(demos, X: np.ndarray, scale: np.ndarray, reach: float, gap: fl
     """
     from scipy.spatial import cKDTree
 
-    from dsbench.baseline import LinearDS
-
     states, _ = demos.stacked()
     xs = states / scale
-    A = LinearDS().fit(demos).A_
+    A = _linear_per_group(demos)
     A = A * scale[None, :] / scale[:, None]  # in normalised coordinates: S⁻¹ A S
     rng = np.random.default_rng(np.random.SeedSequence([seed, GUIDE_SEED]))
     n, dim = max(1, int(round(per_point * len(X)))), X.shape[1]
@@ -510,6 +508,22 @@ def _guide_points(demos, X: np.ndarray, scale: np.ndarray, reach: float, gap: fl
     distance, _ = cKDTree(xs).query(points)
     points = points[distance > gap * reach]
     return points, points @ A.T
+
+
+def _linear_per_group(demos) -> np.ndarray:
+    """The stable linear DS of the demos (dsbench's ``linear`` baseline), fitted on each unit group
+    alone and assembled block-diagonally: the far field then moves positions and orientation each
+    home on its own; a 6-D fit couples them, and on the UR5e grasp-pose starts 1 and 3 its
+    rotation-driven sideways motion swept the gripper into the satellite (as the ``linear`` row does)."""
+    from dsbench.baseline import LinearDS
+    from dsbench.data import demo_set
+
+    A = np.zeros((demos.dim, demos.dim))
+    for unit, idx in demos.unit_groups:
+        part = demo_set(f"{demos.name}[{unit}]", [(d.t, d.x[:, idx], d.xd[:, idx]) for d in demos],
+                        goal=np.zeros(len(idx)), units=(unit, demos.units[1]))
+        A[np.ix_(idx, idx)] = LinearDS().fit(part).A_
+    return A
 
 
 def _anchor(state: dict[str, np.ndarray]) -> str:

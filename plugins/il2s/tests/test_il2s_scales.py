@@ -124,3 +124,22 @@ def test_reproduction_error_weighs_radians_against_their_own_workspace(docking_p
     w = np.r_[np.ones(3), np.full(3, sizes[0] / sizes[1])]
     expected = np.mean([0.5 * np.linalg.norm((d.x - d.x[0]) * w, axis=1).mean() for d in docking_pose])
     assert _reproduction_error(Still, docking_pose) == pytest.approx(expected, rel=1e-12)
+
+
+def test_the_far_field_is_linear_per_unit_group():
+    """Guide targets move positions and orientation home each on its own (block-diagonal A); on
+    one-unit data A is the linear baseline's."""
+    import numpy as np
+
+    from dsbench import registry
+    from dsbench.baseline import LinearDS
+    from dsbench_il2s.learner import _linear_per_group
+
+    pose = registry.datasets().get("ur5e/grasp-pose")()
+    A = _linear_per_group(pose)
+    assert np.all(A[:3, 3:] == 0) and np.all(A[3:, :3] == 0)
+    assert np.all(np.linalg.eigvalsh(A + A.T) < 0)  # still a stable linear DS
+    full = LinearDS().fit(pose).A_
+    assert np.abs(full[:3, 3:]).max() > 1e-3  # the 6-D fit couples them
+    position = registry.datasets().get("ur5e/grasp")()
+    np.testing.assert_allclose(_linear_per_group(position), LinearDS().fit(position).A_, rtol=0, atol=0)
