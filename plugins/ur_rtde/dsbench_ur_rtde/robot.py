@@ -197,7 +197,7 @@ class RTDERobot(Robot):
         cx = self._need_control("speed_l")
         self._servo = False
         if not cx.speedL(xd.tolist(), float(acceleration), 0.0):
-            raise RTDEError(f"speedL refused by the controller at {self.host}")
+            raise RTDEError(f"speedL refused by the controller at {self.host}{self._why_refused()}")
 
     def servo_l(self, pose, *, lookahead_time: float = 0.1) -> None:
         pose = np.asarray(pose, dtype=float).reshape(6)
@@ -207,7 +207,16 @@ class RTDERobot(Robot):
         self._servo = True
         lookahead = min(max(float(lookahead_time), 0.03), 0.2)  # the controller's accepted range
         if not cx.servoL(pose.tolist(), 0.0, 0.0, self.period, lookahead, SERVO_GAIN):
-            raise RTDEError(f"servoL refused by the controller at {self.host}")
+            raise RTDEError(f"servoL refused by the controller at {self.host}{self._why_refused()}")
+
+    def _why_refused(self) -> str:
+        """Why the controller refuses commands, when its state says so: the control script stops on a
+        protective or emergency stop, and a refused speedL is often the first sign of one."""
+        try:
+            safety = self.safety_mode()
+        except Exception:  # the state is gone too: the refusal is all there is to say
+            return ""
+        return "" if safety == 1 else f" (safety_mode {safety}: {SAFETY_MODES.get(safety, 'UNKNOWN')})"
 
     def _stop_on(self, cx, acceleration: float) -> None:
         if self._servo:

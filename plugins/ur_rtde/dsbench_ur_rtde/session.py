@@ -240,6 +240,10 @@ def _while_keeping_period(guarded, work):
 
     thread = threading.Thread(target=run, name="dsbench-certify", daemon=True)
     thread.start()
+    if getattr(getattr(guarded, "robot", None), "watchdog_hz", None) is None:
+        # no watchdog to kick (the sim backend, a read-only arm): keeping the period would only step
+        # a simulated clock by however many periods fit in the check's wall time (load-dependent)
+        thread.join()
     while thread.is_alive():
         guarded.wait_period()
     if "error" in out:

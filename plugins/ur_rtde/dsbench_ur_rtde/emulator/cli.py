@@ -39,10 +39,16 @@ def add_parser(sub) -> None:
                    help="the sim task's scene and start (default none: the arm at home, nothing around)")
     p.add_argument("--sim-start", type=int, default=0, help="start 0-7 of the scene's task")
     p.add_argument("--seed", type=int, default=0, help="seed of the docking target's motion")
+    p.add_argument("--target-clock", choices=["motion", "launch"], default="motion",
+                   help="docking: when the target's motion starts (t = 0): motion (default) with the first speedL / "
+                        "servoL, as the sim task's starts with the run; launch: with the emulator")
     p.add_argument("--power-off", action="store_true", help="start powered off (power on / brake release on 29999)")
     p.add_argument("--no-remote-control", action="store_true", help="the dashboard says the arm is in local control")
     p.add_argument("--stream", help="udp:PORT or udp:HOST:PORT: send the scene body's pose at 100 Hz (the UDP target "
                                     "format of `hardware run --target udp:`)")
+    p.add_argument("--stream-noise", type=float, default=1e-6,
+                   help="std of the streamed position, m (default 1e-6, a motion-capture system's jitter: a body at "
+                        "rest streamed bit for bit the same is what `hardware run` rejects as a frozen tracker)")
     p.add_argument("--record", help="write every data package received and every controller event here (JSON lines) "
                                     "at exit")
     p.add_argument("--duration", type=float, help="seconds to run (default: until SIGINT/SIGTERM)")
@@ -55,7 +61,9 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_emulate)
 
 
-def _stream(ctrl, spec: str, stop: threading.Event) -> None:
+def _stream(ctrl, spec: str, stop: threading.Event, noise: float = 0.0, seed: int = 0) -> None:
+    import numpy as np
+
     from dsbench.robot import rotations
     from dsbench_ur_rtde.targets import packet
 
@@ -63,9 +71,12 @@ def _stream(ctrl, spec: str, stop: threading.Event) -> None:
     addr = (host or "127.0.0.1", int(port))
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     frame = 0
+    rng = np.random.default_rng([seed, 7])
     while not stop.wait(0.01):
         with ctrl.lock:
             pose = rotations.matrix_to_pose(ctrl.body_pose(ctrl.sim.time()))
+        if noise > 0:
+            pose[:3] += rng.normal(0.0, noise, 3)
         frame += 1
         try:
             sock.sendto(packet(frame, time.time(), pose), addr)
@@ -81,10 +92,12 @@ def cmd_emulate(args) -> int:
     from dsbench_ur_rtde.emulator.controller import Controller
 
     faults = [parse_fault(s) for s in args.fault]
+    if args.stream_noise < 0:
+        raise DsbenchError("--stream-noise must be >= 0")
     if args.stream and (args.scene == "none" or not args.stream.startswith("udp:")):
         raise DsbenchError("--stream udp:PORT needs --scene grasp or docking")
     ctrl = Controller(scene=None if args.scene == "none" else args.scene, sim_start=args.sim_start, seed=args.seed,
-                      powered=not args.power_off)
+                      powered=not args.power_off, target_clock=args.target_clock)
     ctrl.remote_control = not args.no_remote_control
     if args.teach_hand:
         v = np.array([float(s) for s in args.teach_hand.split(",")] + [0.0, 0.0, 0.0])
@@ -120,7 +133,7 @@ def cmd_emulate(args) -> int:
         print(f"tracked body offset: --goal-offset {','.join(f'{v:.6f}' for v in rotations.matrix_to_pose(ctrl.goal_offset))}",
               flush=True)
     if args.stream:
-        threading.Thread(target=_stream, args=(ctrl, args.stream, stop), daemon=True).start()
+        threading.Thread(target=_stream, args=(ctrl, args.stream, stop, args.stream_noise, args.seed), daemon=True).start()
     t_end = time.monotonic() + args.duration if args.duration else None
     shown = 0
     try:

@@ -86,11 +86,35 @@ class Fault:
     fired_at: float | None = None
 
 
+class SceneClock:
+    """The docking target's motion on the task's clock: held at its t = 0 pose until :meth:`start`.
+
+    The sim task (``--backend sim --target sim:docking``) starts the target's motion with the run;
+    the emulator runs long before a client connects, so by default (``target_clock="motion"``) the
+    target waits for the first motion command (speedL / servoL) and its t = 0 is that cycle.
+    ``target_clock="launch"`` starts it with the emulator (a target moving whatever the arm does).
+    """
+
+    def __init__(self, motion):
+        self.motion = motion
+        self.t0 = None
+
+    def start(self, t: float) -> bool:
+        if self.t0 is not None:
+            return False
+        self.t0 = float(t)
+        return True
+
+    def pose(self, t: float) -> np.ndarray:
+        return self.motion.pose(0.0 if self.t0 is None else max(0.0, t - self.t0))
+
+
 class Controller:
     """The emulated controller; ``scene`` None (home pose), "grasp" or "docking" (the sim tasks' scenes)."""
 
     def __init__(self, *, scene: str | None = None, sim_start: int = 0, seed: int = 0, powered: bool = True,
-                 tcp_speed_limit: float = 1.5, version=VERSION, realtime: bool = True, q0=None):
+                 tcp_speed_limit: float = 1.5, version=VERSION, realtime: bool = True, q0=None,
+                 target_clock: str = "motion"):
         from dsbench.ur5e.sim import UR5eSim
 
         self.period = PERIOD
@@ -103,6 +127,10 @@ class Controller:
         self.goal0 = None
         self.body_pose = None  # t -> 4x4 of the tracked body (the satellite)
         self.goal_offset = None  # 4x4 TCP goal in the tracked body's frame
+        if target_clock not in ("motion", "launch"):
+            raise ValueError(f"target_clock {target_clock!r}: motion or launch")
+        self.target_clock = target_clock
+        self.scene_clock = None  # the docking target's motion clock (SceneClock)
         if scene is not None:
             self._scene(scene, sim_start, seed)
         if q0 is not None:
@@ -146,7 +174,10 @@ class Controller:
         robot = self.sim
         rng = np.random.default_rng([seed, sim_start + 1])
         if name == "docking":
-            self.scene = scenes.DockingScene(robot, scenes.TargetMotion.random(scenes.DockingScene.TARGET_POSE, rng))
+            self.scene_clock = SceneClock(scenes.TargetMotion.random(scenes.DockingScene.TARGET_POSE, rng))
+            if self.target_clock == "launch":
+                self.scene_clock.start(0.0)
+            self.scene = scenes.DockingScene(robot, self.scene_clock)
             self.body_pose = self.scene.target_pose
             self.goal_offset = scenes.docked(scenes.TARGET, scenes.CHASER) @ scenes.handle_grasp(scenes.CHASER)
         elif name == "grasp":
@@ -228,10 +259,17 @@ class Controller:
             self.twist *= self.tcp_speed_limit / lin
         self.sim.speed_l(self.twist.copy(), 1e6)  # the ramp is ours: the sim applies the twist as it is
 
+    def _first_motion(self) -> None:
+        if self.scene_clock is not None:  # the sim task's t = 0 is the run's first command
+            if self.scene_clock.start(self.sim.time()):
+                self.event("target_moving", f"the docking target's motion starts (t = 0) at sim time {self.sim.time():.3f} s")
+
     def speedl(self, xd, acceleration: float) -> None:
+        self._first_motion()
         self.mode, self.target, self.acc = "speed", np.array(xd, dtype=float), float(acceleration)
 
     def servol(self, pose, lookahead: float) -> None:
+        self._first_motion()
         self.mode = "servo"
         self.servo_pose = rotations.pose_to_matrix(np.asarray(pose, dtype=float))
         self.lookahead = float(lookahead)
