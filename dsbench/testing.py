@@ -278,3 +278,12 @@ class KinematicArm(Robot):
         self.k += 1
         if self.on_wait is not None:
             self.on_wait(self.k)
+
+
+def write_toy_dataset(folder: Path, n_demos: int = 3, samples: int = 120) -> Path:
+    """The conformance suite's toy demos as CSV files, one per demo (a user's own dataset)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, d in enumerate(toy_demos(n_demos, samples)):
+        np.savetxt(folder / f"demo{i}.csv", np.column_stack([d.t, d.x]), delimiter=",", header="t,x0,x1", comments="")
+    return folder

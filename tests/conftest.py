@@ -5,6 +5,8 @@ from pathlib import Path
 
 import pytest
 
+from dsbench.testing import write_toy_dataset
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -28,18 +30,6 @@ def _fresh_plugins():
     plugins.reset()
     yield
     plugins.reset()
-
-
-def write_toy_dataset(folder: Path, n_demos: int = 3, samples: int = 120) -> Path:
-    """The conformance suite's toy demos as CSV files, one per demo (a user's own dataset)."""
-    import numpy as np
-
-    from dsbench.testing import toy_demos
-
-    folder.mkdir(parents=True, exist_ok=True)
-    for i, d in enumerate(toy_demos(n_demos, samples)):
-        np.savetxt(folder / f"demo{i}.csv", np.column_stack([d.t, d.x]), delimiter=",", header="t,x0,x1", comments="")
-    return folder
 
 
 @pytest.fixture

@@ -74,7 +74,7 @@ def test_each_documented_command_parses_as_written(readme, command):
 
 
 def test_the_quick_documented_commands_run_as_written(cli, tmp_path):
-    from conftest import write_toy_dataset
+    from dsbench.testing import write_toy_dataset
 
     write_toy_dataset(tmp_path / "my_demos")
     for command in RUN:

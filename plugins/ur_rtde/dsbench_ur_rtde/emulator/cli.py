@@ -56,7 +56,8 @@ def add_parser(sub) -> None:
                    help=f"KIND[@N][:SECONDS], repeatable: fire once N speedL commands arrived; KIND: {', '.join(FAULTS)}")
     p.add_argument("--teach-hand", help="vx,vy,vz: in teach mode the operator's hand moves the TCP at this velocity "
                                         "(m/s) for --teach-seconds")
-    p.add_argument("--teach-seconds", type=float, default=0.5)
+    p.add_argument("--teach-seconds", type=float, default=0.5,
+                   help="how long the simulated hand moves the arm once teach mode is on (s, default 0.5)")
     p.add_argument("--quiet", action="store_true", help="do not print controller events")
     p.set_defaults(func=cmd_emulate)
 
