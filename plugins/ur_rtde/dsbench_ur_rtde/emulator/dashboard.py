@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import socket
-import threading
 
 from dsbench_ur_rtde.emulator import controller as c
-from dsbench_ur_rtde.emulator.rtde_server import _listen
+from dsbench_ur_rtde.emulator.tcp import TCPService
 
 GREETING = "Connected: Universal Robots Dashboard Server"
 UNLOCK_DELAY = 5.0  # s after a protective stop before it may be unlocked (the controller's rule)
@@ -81,41 +80,15 @@ def reply(ctrl, line: str) -> str | None:
         return f"could not understand: '{cmd}'"
 
 
-class DashboardServer:
+class DashboardServer(TCPService):
     def __init__(self, ctrl, host: str, port: int = 29999):
-        self.ctrl = ctrl
-        self.sock = _listen(host, port)
-        self.port = self.sock.getsockname()[1]
-        self.clients: list[socket.socket] = []
-        threading.Thread(target=self._accept, name="dashboard-accept", daemon=True).start()
+        super().__init__(ctrl, host, port, "dashboard")
 
-    def _accept(self) -> None:
-        while True:
-            try:
-                sock, _ = self.sock.accept()
-            except OSError:
-                return
-            self.clients.append(sock)
-            threading.Thread(target=self._serve, args=(sock,), name="dashboard", daemon=True).start()
-
-    def _serve(self, sock: socket.socket) -> None:
+    def serve(self, sock: socket.socket) -> None:
         f = sock.makefile("rwb", buffering=0)
-        try:
-            f.write((GREETING + "\n").encode())
-            for raw in f:
-                answer = reply(self.ctrl, raw.decode("utf-8", "replace"))
-                f.write(((answer if answer is not None else "Disconnected") + "\n").encode())
-                if answer is None:
-                    break
-        except OSError:
-            pass
-        finally:
-            sock.close()
-
-    def close(self) -> None:
-        self.sock.close()
-        for s in self.clients:
-            try:
-                s.close()
-            except OSError:
-                pass
+        f.write((GREETING + "\n").encode())
+        for raw in f:
+            answer = reply(self.ctrl, raw.decode("utf-8", "replace"))
+            f.write(((answer if answer is not None else "Disconnected") + "\n").encode())
+            if answer is None:
+                break

@@ -14,6 +14,7 @@ import threading
 from collections import deque
 
 from dsbench_ur_rtde.emulator import protocol as p
+from dsbench_ur_rtde.emulator.tcp import listen
 
 MAX_BUFFER = 256 * 1024
 
@@ -230,7 +231,7 @@ class RTDEConnection:
 class RTDEServer:
     def __init__(self, ctrl, host: str, port: int = 30004):
         self.ctrl = ctrl
-        self.sock = _listen(host, port)
+        self.sock = listen(host, port)
         self.port = self.sock.getsockname()[1]
         self.connections: list[RTDEConnection] = []
         self.log: list[tuple[float, int, str]] = []  # (controller time, connection, request) of every non-data message
@@ -273,15 +274,3 @@ class RTDEServer:
         self.sock.close()
         for conn in list(self.connections):
             conn.close()
-
-
-def _listen(host: str, port: int) -> socket.socket:
-    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    try:
-        sock.bind((host, port))
-    except OSError:
-        sock.close()
-        raise
-    sock.listen(8)
-    return sock

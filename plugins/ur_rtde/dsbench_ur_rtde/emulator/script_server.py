@@ -9,9 +9,8 @@ are not emulated (ur_rtde never reads them).
 from __future__ import annotations
 
 import socket
-import threading
 
-from dsbench_ur_rtde.emulator.rtde_server import _listen
+from dsbench_ur_rtde.emulator.tcp import TCPService
 
 PORTS = (30001, 30002, 30003)
 
@@ -30,49 +29,23 @@ def complete_programs(buffer: str) -> tuple[list[str], str]:
     return programs, buffer[start:] if header is None else buffer[header:]
 
 
-class ScriptServer:
+class ScriptServer(TCPService):
     def __init__(self, ctrl, host: str, port: int):
-        self.ctrl = ctrl
-        self.sock = _listen(host, port)
-        self.port = self.sock.getsockname()[1]
+        super().__init__(ctrl, host, port, f"script-{port}")
         self.received: list[str] = []
-        self.clients: list[socket.socket] = []
-        threading.Thread(target=self._accept, name=f"script-{port}", daemon=True).start()
 
-    def _accept(self) -> None:
-        while True:
-            try:
-                sock, _ = self.sock.accept()
-            except OSError:
-                return
-            self.clients.append(sock)
-            threading.Thread(target=self._serve, args=(sock,), daemon=True).start()
-
-    def _serve(self, sock: socket.socket) -> None:
+    def serve(self, sock: socket.socket) -> None:
         buffer = ""
-        try:
-            while True:
-                data = sock.recv(65536)
-                if not data:
-                    break
-                buffer += data.decode("utf-8", "replace")
-                programs, buffer = complete_programs(buffer)
-                for text in programs:
-                    self.received.append(text)
-                    self.ctrl.load_script(text, f"port {self.port}")
-                if buffer.strip() and not buffer.lstrip().startswith(("def ", "sec ")):
-                    self.received.append(buffer)  # a bare script line: recorded, not run
-                    self.ctrl.event("script_not_interpreted", f"port {self.port}: {buffer.strip()[:60]!r}")
-                    buffer = ""
-        except OSError:
-            pass
-        finally:
-            sock.close()
-
-    def close(self) -> None:
-        self.sock.close()
-        for s in self.clients:
-            try:
-                s.close()
-            except OSError:
-                pass
+        while True:
+            data = sock.recv(65536)
+            if not data:
+                break
+            buffer += data.decode("utf-8", "replace")
+            programs, buffer = complete_programs(buffer)
+            for text in programs:
+                self.received.append(text)
+                self.ctrl.load_script(text, f"port {self.port}")
+            if buffer.strip() and not buffer.lstrip().startswith(("def ", "sec ")):
+                self.received.append(buffer)  # a bare script line: recorded, not run
+                self.ctrl.event("script_not_interpreted", f"port {self.port}: {buffer.strip()[:60]!r}")
+                buffer = ""
