@@ -93,6 +93,10 @@ def demos_fingerprint(demos) -> str:
     return h.hexdigest()[:16]
 
 
+#: paths of generated outputs (git pathspecs), left out of the dirty check of ``git_revision``
+GENERATED = (":(exclude)leaderboards/*.md", ":(exclude)leaderboards/*.csv", ":(exclude)docs/gallery")
+
+
 @functools.lru_cache(maxsize=None)
 def git_revision() -> str:
     root = Path(__file__).resolve().parent.parent
@@ -101,8 +105,9 @@ def git_revision() -> str:
             ["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
             capture_output=True, text=True, timeout=5, check=True,
         ).stdout.strip()
+        # generated tables and figures are outputs, not code: rewriting them does not make a checkout dirty
         dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--", ".", *GENERATED],
             capture_output=True, text=True, timeout=5,
         ).stdout.strip()
         return out + ("-dirty" if dirty else "")

@@ -109,3 +109,32 @@ def test_leaderboard_does_not_rank_learners_without_ok_jobs_and_says_when_covera
     assert "different datasets × seeds" in md and "a 2 jobs (1 datasets, 2 seeds)" in md
     same = pd.DataFrame([row("a", 0), row("b", 0, dtw=5.0)])
     assert "different datasets" not in render(same, "md", metrics=("dtw",))
+
+
+def test_rewritten_tables_and_figures_do_not_make_the_revision_dirty(tmp_path):
+    import shutil
+    import subprocess
+
+    repo = tmp_path / "repo"
+    (repo / "dsbench").mkdir(parents=True)
+    shutil.copy(provenance.__file__, repo / "dsbench" / "provenance.py")
+    for folder in ("leaderboards", "docs/gallery"):
+        (repo / folder).mkdir(parents=True)
+    files = ["leaderboards/lasa.md", "leaderboards/lasa.csv", "leaderboards/run.toml", "docs/gallery/fig4.png"]
+    for name in files:
+        (repo / name).write_text("v1\n")
+    git = ["git", "-C", str(repo), "-c", "user.email=t@t", "-c", "user.name=t"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    subprocess.run([*git, "add", "-A"], check=True)
+    subprocess.run([*git, "commit", "-qm", "x"], check=True)
+
+    def revision():
+        code = "import provenance; print(provenance.git_revision())"
+        return subprocess.run(["python3", "-c", code], cwd=repo / "dsbench", capture_output=True, text=True,
+                              check=True).stdout.strip()
+
+    for name in ("leaderboards/lasa.md", "leaderboards/lasa.csv", "docs/gallery/fig4.png"):
+        (repo / name).write_text("v2\n")
+    assert not revision().endswith("-dirty")
+    (repo / "leaderboards/run.toml").write_text("v2\n")  # a run file is an input
+    assert revision().endswith("-dirty")
