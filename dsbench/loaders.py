@@ -16,7 +16,6 @@ Positions are in the source frame; the goal is given or the mean of the demos' l
 
 from __future__ import annotations
 
-import hashlib
 import re
 import zipfile
 import zlib
@@ -148,12 +147,3 @@ def load_path(path, *, goal=None, units=("m", "s"), name: str | None = None) -> 
     for f in files:
         raw.extend(_split(*(_read_csv(f) if f.suffix.lower() == ".csv" else _read_npz(f)), str(f)))
     return demo_set(name or str(path), raw, goal=goal, units=units, source=str(path))
-
-
-def content_hash(path) -> str:
-    """Hash of the files behind a path dataset: the cache key changes when the data does."""
-    h = hashlib.sha256()
-    for f in _files(Path(path)):
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()[:16]
