@@ -75,15 +75,11 @@ def _reason_kind(reason: str) -> str:
 def _outcome_markdown(table: pd.DataFrame) -> list[str]:
     header = ["learner", "dataset", "condition", "runs", *[c.replace("_", " ") for c in OUTCOME_COLUMNS], "why runs failed"]
     rows = [[f"**{r['entry']}**", r["dataset"], r["condition"], str(r["runs"]),
-             *[str(r[c]) for c in OUTCOME_COLUMNS], _cell(r["reasons"]) or "–"] for _, r in table.iterrows()]
+             *[str(r[c]) for c in OUTCOME_COLUMNS], r["reasons"] or "–"] for _, r in table.iterrows()]
     return ["## Outcomes of the task runs (count per learner, dataset and condition)", "",
             "Every run ends in one outcome: success, collision (contact: the controller's protective stop), "
             "guard stop (the kinematic guard: singularity or joint end ahead), joint limit, time-out, or error.", "",
             _md_table(header, rows), ""]
-
-
-def _cell(text: str) -> str:
-    return str(text).replace("|", "\\|")
 
 
 def evaluator_of(metric: str):
@@ -219,7 +215,7 @@ def fmt(value: float) -> str:
 
 def _md_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]  # a cell's | is escaped
     return "\n".join(lines)
 
 
