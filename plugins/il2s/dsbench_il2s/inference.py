@@ -6,8 +6,9 @@ needs dozens of them; so up to ``BATCH`` states go through one compiled loop (nu
 ICNN gradient written out. Larger batches go through the same expression vectorised in numpy,
 where BLAS beats the loop (``_batch``); tests hold the two to each other and to autograd.
 
-Per call both paths first evaluate the goal itself, h(0), g(0) and ∇g(0), with the weights they
-are given (nothing is cached between calls), then for every state x, in the normalised
+The goal's own terms h(0), g(0) and ∇g(0) depend on the final weights alone: ``QueryPath``
+computes them once, when a model is fitted or loaded (training evaluates them with the current
+weights at every step, ``networks.py``). Then, for every state x, in the normalised
 coordinates the networks were trained in (x / scale, coordinate by coordinate: ``scale`` holds
 one length per coordinate, the same within a unit group, so metres and radians are each divided
 by their own; model files before 0.5 hold one number for all):
@@ -15,7 +16,7 @@ by their own; model files before 0.5 hold one number for all):
     f̂(x) = h(x) − h(0) − κ ρ(‖x‖) x
     g₀(x) = g(x) − g(0) − ∇g(0)ᵀx          (anchor "tangent"; "value": g(x) − g(0))
     V(x) = σ(g₀(x)) + ε ‖x‖²,   ∇V = σ'(g₀) ∇g₀ + 2εx
-    f(x) = f̂ − ∇V · max(0, ∇Vᵀf̂ + αV) / ‖∇V‖²     (0 at the goal, where ∇V = 0 and f̂ = 0)
+    f(x) = f̂ − ∇V · max(0, ∇Vᵀf̂ + αV + βε‖x‖²) / ‖∇V‖²   (0 at the goal, where ∇V = 0 and f̂ = 0)
 
 and map f back to the data's units. The same expression is what ``networks.py`` trains.
 """
@@ -36,7 +37,13 @@ ANCHORS = ("tangent", "value")
 BATCH = 64
 
 # indices into the kernel's parameter vector
-_ALPHA, _EPS, _D, _DAMPING, _START, _SMOOTH, _TANGENT = range(7)
+_ALPHA, _EPS, _D, _DAMPING, _START, _SMOOTH, _TANGENT, _BETA = range(8)
+# indices into a packed model's layout (``_pack``): the state's dimension, the FCNN's and the ICNN's
+# layer counts, where their weights start in theta, the widest FCNN layer, Σ ICNN widths; widths after
+_DIM, _NFC, _NIC, _FC, _IC, _WIDE, _TOTAL, _WIDTHS = range(8)
+# where a packed theta holds the parameter vector, the goal's terms (h(0), ∇g(0), g(0)) and the scale
+_NPARAMS = 8
+_GOAL = _NPARAMS
 
 
 # reassociation lets LLVM vectorise the dot products; no assumption about NaN or inf
@@ -73,137 +80,227 @@ def _act_array(u: np.ndarray, d: float, smooth: bool) -> tuple[np.ndarray, np.nd
 
 
 @numba.njit(**_JIT)
-def _fcnn(x, fc_w, fc_b, h, a, b):
-    """h(x) into ``h``: tanh hidden layers, linear output. a, b: scratch."""
-    dim = x.shape[0]
-    a[:dim] = x
-    n_in = dim
-    layers = len(fc_w)
+def _fcnn(xn, theta, layout, a, b, h):
+    """h(xn) into ``h``: tanh hidden layers, linear output; a, b: scratch of the widest layer.
+
+    Layer k's weights (out, in) then biases lie flat in ``theta`` from offset FC; each layer is
+    taken as one 2-D view, so the dot products index with loop counters alone and LLVM vectorises
+    them (an offset of unknown sign costs a wraparound branch per element; a view per row, a
+    reference count each).
+    """
+    dim, layers = layout[_DIM], layout[_NFC]
+    for j in range(dim):
+        a[j] = xn[j]
+    pos, n_in = layout[_FC], dim
     for k in range(layers):
-        W, bias = fc_w[k], fc_b[k]
-        for o in range(W.shape[0]):
+        n_out = layout[_WIDTHS + k]
+        W = theta[pos: pos + n_out * n_in].reshape((n_out, n_in))
+        bias = theta[pos + n_out * n_in: pos + n_out * n_in + n_out]
+        for o in range(n_out):
             acc = bias[o]
             for i in range(n_in):
                 acc += W[o, i] * a[i]
             b[o] = _tanh(acc) if k < layers - 1 else acc
-        n_in = W.shape[0]
-        a[:n_in] = b[:n_in]
-    h[:] = a[:dim]
+        for o in range(n_out):
+            a[o] = b[o]
+        pos += n_out * n_in + n_out
+        n_in = n_out
+    for j in range(dim):
+        h[j] = a[j]
 
 
 @numba.njit(**_JIT)
-def _icnn(x, ic_W, ic_b, ic_U, edges, d, smooth, grad, z, s, delta):
-    """∇g(x) into ``grad``; returns g(x). z, s, delta: scratch.
+def _icnn(xn, theta, layout, d, smooth, grad, z, s, delta):
+    """∇g(xn) into ``grad``; returns g(xn). z, s, delta: scratch of Σ widths.
 
-    z₁ = σ(W₀x + b₀), z_{i+1} = σ(U_i z_i + W_i x + b_i), g = u z_L + w x + b, with W and b
-    stacked over the layers (layer i: rows edges[i]:edges[i+1], then g's row) and ic_U the U_i
-    then u (a tuple, never empty). z, σ' and δ hold every hidden layer side by side likewise.
+    z₁ = σ(W₀x + b₀), z_{i+1} = σ(U_i z_i + W_i x + b_i), g = u z_L + w x + b. In ``theta`` from
+    offset IC: W stacked over the layers (Σ widths + 1, dim; g's row last), b likewise, then
+    U₁ … U_{L−1} and u, each (out, in). z, σ' and δ hold every hidden layer side by side.
     """
-    dim = x.shape[0]
-    inv_d = 1.0 / d
-    hidden = len(edges) - 1
-    # (each array is taken out of its tuple once per layer: numba counts a reference per access)
+    dim, hidden = layout[_DIM], layout[_NIC]
+    widths = layout[_WIDTHS + layout[_NFC]: _WIDTHS + layout[_NFC] + hidden]
+    total = 0
     for k in range(hidden):
-        lo, hi = edges[k], edges[k + 1]
+        total += widths[k]
+    W = theta[layout[_IC]: layout[_IC] + (total + 1) * dim].reshape((total + 1, dim))
+    bias = theta[layout[_IC] + (total + 1) * dim: layout[_IC] + (total + 1) * (dim + 1)]
+    inv_d = 1.0 / d
+    upos = layout[_IC] + (total + 1) * (dim + 1)
+    lo = 0
+    for k in range(hidden):
+        hi = lo + widths[k]
         for o in range(lo, hi):
-            acc = ic_b[o]
+            acc = bias[o]
             for j in range(dim):
-                acc += ic_W[o, j] * x[j]
+                acc += W[o, j] * xn[j]
             z[o] = acc
         if k:
-            U = ic_U[k - 1]
-            plo = edges[k - 1]
-            for o in range(lo, hi):
-                acc = z[o]
-                for i in range(U.shape[1]):
-                    acc += U[o - lo, i] * z[plo + i]
-                z[o] = acc
+            n_in = widths[k - 1]
+            plo = lo - n_in
+            prev = z[plo: lo]
+            U = theta[upos: upos + widths[k] * n_in].reshape((widths[k], n_in))
+            for o in range(widths[k]):
+                acc = z[lo + o]
+                for i in range(n_in):
+                    acc += U[o, i] * prev[i]
+                z[lo + o] = acc
+            upos += widths[k] * n_in
         for o in range(lo, hi):
             z[o], s[o] = _act(z[o], d, inv_d, smooth)
-    top = edges[hidden]
-    u = ic_U[hidden - 1]
-    plo = edges[hidden - 1]
-    g = ic_b[top]
+        lo = hi
+    n_in = widths[hidden - 1]
+    plo = total - n_in
+    u = theta[upos: upos + n_in]
+    g = bias[total]
     for j in range(dim):
-        g += ic_W[top, j] * x[j]
-    for i in range(u.shape[1]):
-        g += u[0, i] * z[plo + i]
+        g += W[total, j] * xn[j]
+    for i in range(n_in):
+        g += u[i] * z[plo + i]
+        delta[plo + i] = u[i] * s[plo + i]
     # backward: δ_i = ∂g/∂(pre-activations of layer i); ∇g = w + Σ_i W_iᵀ δ_i
-    for i in range(u.shape[1]):
-        delta[plo + i] = u[0, i] * s[plo + i]
+    hi = total
     for k in range(hidden - 1, 0, -1):  # δ_{k−1} = (U_kᵀ δ_k) ∘ σ'_{k−1}, row by row of U (contiguous)
-        U = ic_U[k - 1]
-        lo, hi, plo = edges[k], edges[k + 1], edges[k - 1]
-        width = U.shape[1]
-        for i in range(width):
-            delta[plo + i] = 0.0
-        for o in range(lo, hi):
-            dl = delta[o]
-            for i in range(width):
-                delta[plo + i] += U[o - lo, i] * dl
-        for i in range(plo, plo + width):
-            delta[i] *= s[i]
+        lo = hi - widths[k]
+        n_in = widths[k - 1]
+        plo = lo - n_in
+        upos -= widths[k] * n_in
+        back = delta[plo: lo]
+        U = theta[upos: upos + widths[k] * n_in].reshape((widths[k], n_in))
+        for i in range(n_in):
+            back[i] = 0.0
+        for o in range(widths[k]):
+            dl = delta[lo + o]
+            for i in range(n_in):
+                back[i] += U[o, i] * dl
+        for i in range(n_in):
+            back[i] *= s[plo + i]
+        hi = lo
     for j in range(dim):
-        acc = ic_W[top, j]
-        for o in range(top):
-            acc += ic_W[o, j] * delta[o]
-        grad[j] = acc
+        grad[j] = W[total, j]
+    for o in range(total):
+        dl = delta[o]
+        for j in range(dim):
+            grad[j] += W[o, j] * dl
     return g
 
 
 @numba.njit(**_JIT)
-def _evaluate(x, scale, fc_w, fc_b, ic_W, ic_b, ic_U, edges, p, f, fhat, V, grad_v, corr):
-    """f, f̂, V, ∇V and the correction term f̂ − f at the rows of x (data units in and out; scale (dim,))."""
-    n, dim = x.shape
-    alpha, eps, d, damping, start = p[_ALPHA], p[_EPS], p[_D], p[_DAMPING], p[_START]
-    smooth, tangent = p[_SMOOTH] > 0.0, p[_TANGENT] > 0.0
-    width = dim
-    for W in fc_w:
-        width = max(width, W.shape[0])
-    a, b = np.empty(width), np.empty(width)
-    z, s, delta = np.empty(edges[-1]), np.empty(edges[-1]), np.empty(edges[-1])
-    h0, grad0, h, grad, xn = np.empty(dim), np.empty(dim), np.empty(dim), np.empty(dim), np.empty(dim)
-    # the goal's own terms, from the weights as they are now
+def _goal(theta, layout, work):
+    """h(0), ∇g(0) (0 under the value anchor) and g(0) into theta's goal slot: the goal's terms,
+    computed once per set of weights (``QueryPath``), not on every call."""
+    dim = layout[_DIM]
+    p = theta[:_NPARAMS]
+    out = theta[_GOAL: _GOAL + 2 * dim + 1]
     zero = np.zeros(dim)
-    _fcnn(zero, fc_w, fc_b, h0, a, b)
-    g0 = _icnn(zero, ic_W, ic_b, ic_U, edges, d, smooth, grad0, z, s, delta)
-    if not tangent:
-        grad0[:] = 0.0
-    for r in range(n):
-        nx = 0.0
-        at_goal = True
+    a, b, z, s, delta = _scratch(work, layout)
+    _fcnn(zero, theta, layout, a, b, out[:dim])
+    g0 = _icnn(zero, theta, layout, p[_D], p[_SMOOTH] > 0.0, out[dim: 2 * dim], z, s, delta)
+    if p[_TANGENT] == 0.0:
+        out[dim: 2 * dim] = 0.0
+    out[2 * dim] = g0
+
+
+@numba.njit(**_JIT)
+def _scratch(work, layout):
+    """Views of the work array: a, b (widest FCNN layer), z, σ', δ (Σ ICNN widths)."""
+    wide, total = layout[_WIDE], layout[_TOTAL]
+    return (work[:wide], work[wide: 2 * wide], work[2 * wide: 2 * wide + total],
+            work[2 * wide + total: 2 * wide + 2 * total], work[2 * wide + 2 * total: 2 * wide + 3 * total])
+
+
+@numba.njit(**_JIT)
+def _row(x, r, theta, layout, work, fhat, grad_v):
+    """One state x[r] (data units): f̂ and ∇V into fhat, grad_v (normalised units); returns
+    (V, c, at_goal) with c the projection's coefficient, so that f = f̂ − c ∇V."""
+    dim = layout[_DIM]
+    p, goal, scale = _header(theta, dim)
+    alpha, eps, d, damping, start, beta = p[_ALPHA], p[_EPS], p[_D], p[_DAMPING], p[_START], p[_BETA]
+    smooth = p[_SMOOTH] > 0.0
+    a, b, z, s, delta = _scratch(work, layout)
+    rest = work[2 * layout[_WIDE] + 3 * layout[_TOTAL]:]
+    xn, h, grad = rest[:dim], rest[dim: 2 * dim], rest[2 * dim: 3 * dim]
+    h0, grad0, g0 = goal[:dim], goal[dim: 2 * dim], goal[2 * dim]
+    nx = 0.0
+    at_goal = True
+    for j in range(dim):
+        xn[j] = x[r, j] / scale[j]
+        nx += xn[j] * xn[j]
+        at_goal = at_goal and x[r, j] == 0.0
+    _fcnn(xn, theta, layout, a, b, h)
+    g = _icnn(xn, theta, layout, d, smooth, grad, z, s, delta)
+    kappa = damping
+    if damping != 0.0 and start > 0.0:
+        t = min(max((math.sqrt(nx) - start) / (RAMP_WIDTH * start), 0.0), 1.0)
+        kappa = damping * t * t * (3.0 - 2.0 * t)
+    u = g - g0
+    for j in range(dim):
+        u -= grad0[j] * xn[j]
+    sig, dsig = _act(u, d, 1.0 / d, smooth)
+    v = sig + eps * nx
+    dot = norm2 = 0.0
+    for j in range(dim):
+        fj = h[j] - h0[j] - kappa * xn[j]
+        gj = dsig * (grad[j] - grad0[j]) + 2.0 * eps * xn[j]
+        fhat[j] = fj
+        grad_v[j] = gj
+        dot += gj * fj
+        norm2 += gj * gj
+    # ∇V vanishes only at the goal, where f̂ = 0 as well: no correction there, and no 0/0
+    c = max(dot + alpha * v + beta * eps * nx, 0.0) / norm2 if norm2 > 0.0 else 0.0
+    return v, c, at_goal
+
+
+@numba.njit(**_JIT)
+def _predict(x, theta, layout, work, f):
+    """f at the rows of x, data units in and out: the control loop's path (nothing else is written)."""
+    dim = layout[_DIM]
+    scale = _header(theta, dim)[2]
+    tail = work[2 * layout[_WIDE] + 3 * layout[_TOTAL] + 3 * dim:]
+    fhat, grad_v = tail[:dim], tail[dim: 2 * dim]
+    for r in range(x.shape[0]):
+        _, c, at_goal = _row(x, r, theta, layout, work, fhat, grad_v)
         for j in range(dim):
-            xn[j] = x[r, j] / scale[j]
-            nx += xn[j] * xn[j]
-            at_goal = at_goal and x[r, j] == 0.0
-        _fcnn(xn, fc_w, fc_b, h, a, b)
-        g = _icnn(xn, ic_W, ic_b, ic_U, edges, d, smooth, grad, z, s, delta)
-        kappa = damping
-        if damping != 0.0 and start > 0.0:
-            t = min(max((math.sqrt(nx) - start) / (RAMP_WIDTH * start), 0.0), 1.0)
-            kappa = damping * t * t * (3.0 - 2.0 * t)
-        u = g - g0
-        for j in range(dim):
-            u -= grad0[j] * xn[j]
-        sig, dsig = _act(u, d, 1.0 / d, smooth)
-        v = sig + eps * nx
-        dot = norm2 = 0.0
-        for j in range(dim):
-            fj = h[j] - h0[j] - kappa * xn[j]
-            gj = dsig * (grad[j] - grad0[j]) + 2.0 * eps * xn[j]
-            fhat[r, j] = fj
-            grad_v[r, j] = gj
-            dot += gj * fj
-            norm2 += gj * gj
-        # ∇V vanishes only at the goal, where f̂ = 0 as well: no correction there, and no 0/0
-        c = max(dot + alpha * v, 0.0) / norm2 if norm2 > 0.0 else 0.0
+            f[r, j] = 0.0 if at_goal else (fhat[j] - c * grad_v[j]) * scale[j]
+
+
+@numba.njit(**_JIT)
+def _evaluate(x, theta, layout, work, f, fhat, V, grad_v, corr):
+    """f, f̂, V, ∇V and the correction term f̂ − f at the rows of x (data units in and out)."""
+    dim = layout[_DIM]
+    scale = _header(theta, dim)[2]
+    for r in range(x.shape[0]):
+        v, c, at_goal = _row(x, r, theta, layout, work, fhat[r], grad_v[r])
         for j in range(dim):
             f[r, j] = 0.0 if at_goal else (fhat[r, j] - c * grad_v[r, j]) * scale[j]
             corr[r, j] = c * grad_v[r, j] * scale[j]
             fhat[r, j] *= scale[j]
             grad_v[r, j] /= scale[j]
         V[r] = v
-    return f
+
+
+@numba.njit(**_JIT)
+def _header(theta, dim):
+    """Views of a packed theta's parameter vector, goal terms and scale."""
+    return theta[:_NPARAMS], theta[_GOAL: _GOAL + 2 * dim + 1], theta[_GOAL + 2 * dim + 1: _GOAL + 3 * dim + 1]
+
+
+def _pack(params, fc_w, fc_b, ic_W, ic_b, ic_U, scale) -> tuple[np.ndarray, np.ndarray]:
+    """Everything a query needs in one float64 vector ``theta`` (the parameter vector, room for the
+    goal's terms, the scale, the FCNN's layers, the ICNN) and its ``layout`` (int64: the indices
+    _DIM … _TOTAL, then the FCNN's and the ICNN's widths): a compiled call unboxes two arrays
+    instead of a dozen, several inside tuples (about a microsecond per call here)."""
+    dim = ic_W.shape[1]
+    widths = [int(u.shape[1]) for u in ic_U]  # U_i (w_{i+1}, w_i); u (1, w_L)
+    fc_parts = [part for w, b in zip(fc_w, fc_b) for part in (w.ravel(), b)]
+    head = [params, np.zeros(2 * dim + 1), scale]
+    theta = np.concatenate([*head, *fc_parts, ic_W.ravel(), ic_b, *(u.ravel() for u in ic_U)])
+    fc_out = [int(w.shape[0]) for w in fc_w]
+    header = np.zeros(_WIDTHS, np.int64)
+    header[_DIM], header[_NFC], header[_NIC] = dim, len(fc_w), len(widths)
+    header[_FC] = sum(h.size for h in head)
+    header[_IC] = header[_FC] + sum(p.size for p in fc_parts)
+    header[_WIDE], header[_TOTAL] = max(dim, *fc_out), sum(widths)
+    return np.ascontiguousarray(theta), np.concatenate([header, fc_out, widths]).astype(np.int64)
 
 
 class QueryPath:
@@ -227,8 +324,18 @@ class QueryPath:
         # one length per coordinate (0.5); files before 0.5 hold one for all, which broadcasts
         self.scale = np.ascontiguousarray(np.broadcast_to(np.asarray(state["scale"], dtype=float), (self.dim,)))
         start = float(state["damping_start"]) if "damping_start" in state else 0.0
-        self.params = np.array([alpha, eps, d, damping, start, kind == "smooth_relu", anchor == "tangent"], float)
+        # the near-goal rate is part of the trained model (files before 0.6 were trained without it)
+        beta = float(state["beta"]) if "beta" in state else 0.0
+        params = np.array([alpha, eps, d, damping, start, kind == "smooth_relu", anchor == "tangent", beta], float)
         self.smooth = kind == "smooth_relu"
+        self.theta, self.layout = _pack(params, self.fc_w, self.fc_b, self.ic_W, self.ic_b, self.ic_U, self.scale)
+        # scratch of the compiled kernels, reused by every call: they hold the GIL (no nogil), so two
+        # threads never run them on one model at once
+        self.work = np.empty(2 * self.layout[_WIDE] + 3 * self.layout[_TOTAL] + 5 * self.dim)
+        # the goal's own terms h(0), ∇g(0), g(0) are functions of the final weights: computed once here
+        # (when a model is fitted or loaded, never before training), not on every call
+        _goal(self.theta, self.layout, self.work)
+        self.params, self.goal, _ = _header(self.theta, self.dim)  # views
 
     def _run(self, x: np.ndarray):
         x = np.ascontiguousarray(x)
@@ -237,15 +344,13 @@ class QueryPath:
         n = len(x)
         f, fhat, grad_v = np.empty((n, self.dim)), np.empty((n, self.dim)), np.empty((n, self.dim))
         V, corr = np.empty(n), np.empty((n, self.dim))
-        _evaluate(x, self.scale, self.fc_w, self.fc_b, self.ic_W, self.ic_b, self.ic_U, self.edges,
-                  self.params, f, fhat, V, grad_v, corr)
+        _evaluate(x, self.theta, self.layout, self.work, f, fhat, V, grad_v, corr)
         return f, fhat, V, grad_v, corr
 
     def _batch(self, x: np.ndarray):
-        """The kernel's expression vectorised over rows (numpy, BLAS), the goal as the last row."""
+        """The kernel's expression vectorised over rows (numpy, BLAS), with the same goal terms."""
         alpha, eps, d, damping, start = self.params[:5]
-        X = np.zeros((len(x) + 1, self.dim))
-        np.divide(x, self.scale, out=X[:-1])
+        X = x / self.scale
         h = X
         for k, (w, b) in enumerate(zip(self.fc_w, self.fc_b)):
             h = h @ w.T + b
@@ -264,27 +369,31 @@ class QueryPath:
         for k in range(len(e) - 2, 0, -1):
             delta = (delta @ self.ic_U[k - 1]) * slopes[k - 1]
             grad += delta @ self.ic_W[e[k - 1]:e[k]]
-        Xn, n = X[:-1], len(x)
+        Xn, n = X, len(x)
         nx = np.einsum("ij,ij->i", Xn, Xn)
         kappa = np.full(n, damping)
         if damping and start > 0:
             t = np.clip((np.sqrt(nx) - start) / (RAMP_WIDTH * start), 0.0, 1.0)
             kappa = damping * t * t * (3.0 - 2.0 * t)
-        grad0 = grad[-1] if self.params[_TANGENT] else np.zeros(self.dim)
-        u = g[:-1] - g[-1] - Xn @ grad0
+        h0, grad0, g0 = self.goal[: self.dim], self.goal[self.dim: 2 * self.dim], self.goal[-1]
+        u = g - g0 - Xn @ grad0
         sig, dsig = _act_array(u, d, self.smooth)
         V = sig + eps * nx
-        fhat = h[:-1] - h[-1] - kappa[:, None] * Xn
-        grad_v = dsig[:, None] * (grad[:-1] - grad0) + 2.0 * eps * Xn
+        fhat = h - h0 - kappa[:, None] * Xn
+        grad_v = dsig[:, None] * (grad - grad0) + 2.0 * eps * Xn
         norm2 = np.einsum("ij,ij->i", grad_v, grad_v)
-        viol = np.maximum(np.einsum("ij,ij->i", grad_v, fhat) + alpha * V, 0.0)
+        viol = np.maximum(np.einsum("ij,ij->i", grad_v, fhat) + alpha * V + self.params[_BETA] * eps * nx, 0.0)
         c = np.divide(viol, norm2, out=np.zeros(n), where=norm2 > 0.0)
         f = (fhat - c[:, None] * grad_v) * self.scale
         f[~x.any(axis=1)] = 0.0  # the goal stays an exact equilibrium whatever BLAS rounds
         return f, fhat * self.scale, V, grad_v / self.scale, c[:, None] * grad_v * self.scale
 
     def predict(self, x: np.ndarray) -> np.ndarray:
-        return self._run(x)[0]
+        if len(x) >= BATCH:
+            return self._batch(np.ascontiguousarray(x))[0]
+        f = np.empty((len(x), self.dim))
+        _predict(x, self.theta, self.layout, self.work, f)  # any strides: numba compiles per layout
+        return f
 
     def parts(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """f̂, V, ∇V, the correction term (what the projection subtracts from f̂) and f at the rows of x (data units)."""

@@ -16,7 +16,7 @@ Training these networks is chaotic: a change in the last bit of one product (ano
 initialisation, another batch size of the batched products) moves a shape's DTW by tens of
 percent. So a fit trains several candidates side by side (``candidates``, both anchors each)
 and keeps the one, at the checkpoint, whose rollouts from the demo starts stay closest to the
-demos (``_reproduction_error``), instead of trusting one draw.
+demos by DTW (``_reproduction_error``), instead of trusting one draw.
 """
 
 from __future__ import annotations
@@ -48,7 +48,10 @@ class IL2S(Learner):
 
     Hyperparameters (all keyword-only):
 
-    alpha         decay rate α of the certificate V̇ ≤ −αV, in 1 / (the data's time unit)
+    alpha         decay rate α of the certificate V̇ ≤ −αV − βε‖x‖², in 1 / (the data's time unit)
+    beta          the extra rate β near the goal, where V ≈ ε‖x‖² decays at α + β (1 / time unit):
+                  with α alone, a start that reaches the goal's neighbourhood on a sluggish f̂ closes
+                  in at α / 2 in distance, too slowly for the protocol's horizon (lasa/Sharpc)
     eps           weight ε of the quadratic term of V, in normalised coordinates (states / scale)
     d             width of the smooth ReLU's quadratic segment (normalised units of g)
     damping       κ of the far-field pull −κρ(‖x‖)x in f̂, in 1 / (time unit): it points home where h
@@ -64,7 +67,7 @@ class IL2S(Learner):
                   which was kept)
     candidates    independently initialised models trained side by side (each with both anchors
                   under "auto": 2 x candidates models); fit keeps the one whose reproductions of
-                  the demos stray least (``_reproduction_error``; ``selection_`` lists them).
+                  the demos stray least (their DTW, ``_reproduction_error``; ``selection_`` lists them).
                   Batched, six models train in about twice the time of one
     checkpoints   how often every candidate is scored: at this many epochs evenly spaced over the
                   second half of training; the best candidate at its best checkpoint is kept,
@@ -93,7 +96,8 @@ class IL2S(Learner):
     name = "il2s"
     certified = True
     param_docs = {  # one line each; the class docstring says more
-        "alpha": "decay rate α of the certificate V̇ ≤ −αV, in 1 / (the data's time unit)",
+        "alpha": "decay rate α of the certificate V̇ ≤ −αV − βε‖x‖², in 1 / (the data's time unit)",
+        "beta": "extra decay rate β near the goal (V ≈ ε‖x‖² decays at α + β), in 1 / (time unit)",
         "eps": "weight ε of V's quadratic term, in normalised coordinates",
         "d": "width of the smooth ReLU's quadratic segment (normalised units of g)",
         "damping": "κ of the far-field pull −κρ(‖x‖)x home where there is no data, in 1 / (time unit)",
@@ -118,6 +122,7 @@ class IL2S(Learner):
         self,
         *,
         alpha: float = 0.25,
+        beta: float = 0.5,
         eps: float = 0.01,
         d: float = 0.1,
         damping: float = 0.1,
@@ -138,6 +143,7 @@ class IL2S(Learner):
         guide_points: float = 1.0,
     ):
         self.alpha = alpha
+        self.beta = beta
         self.eps = eps
         self.d = d
         self.damping = damping
@@ -166,6 +172,8 @@ class IL2S(Learner):
             raise ValueError(f"far_field must be one of {FAR_FIELDS}, got {self.far_field!r}")
         if not float(self.guide_gap) >= 0 or not float(self.guide_points) > 0:
             raise ValueError(f"guide_gap must be >= 0 and guide_points > 0, got {self.guide_gap}, {self.guide_points}")
+        if not float(self.beta) >= 0:
+            raise ValueError(f"beta must be >= 0, got {self.beta}")
         for name in ("candidates", "checkpoints", "subsample"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
@@ -220,8 +228,8 @@ class IL2S(Learner):
             # a loss of order one whatever the data's speed, so one learning rate fits all sets; from the
             # demo points alone (guide points add to the loss, they do not rescale it)
             weight = 1.0 / float((Y[:n_demo] * Y[:n_demo]).sum(1).mean().clamp_min(1e-24))
-            common = dict(alpha=float(self.alpha), eps=float(self.eps), d=float(self.d), kind=self.activation,
-                          damping=float(self.damping), damping_start=start)
+            common = dict(alpha=float(self.alpha), beta=float(self.beta), eps=float(self.eps), d=float(self.d),
+                          kind=self.activation, damping=float(self.damping), damping_start=start)
             model = StableDynamics(X.shape[1], _ints(self.fcnn_widths), _ints(self.icnn_widths),
                                    anchors=tuple(a for _, a in plan), **common).to(getattr(torch, TRAIN_DTYPE))
             _initialise(model, [i for i, _ in plan], int(self.seed))
@@ -232,7 +240,8 @@ class IL2S(Learner):
                 run.train(mark - run.done, bar)
                 # every copy as it is now, scored by how well its rollouts reproduce the demos
                 exported = [{**_export(model, k, scale), "damping_start": np.array(start),
-                             "anchor_tangent": np.array(a == "tangent")} for k, (_, a) in enumerate(plan)]
+                             "beta": np.array(float(self.beta)), "anchor_tangent": np.array(a == "tangent")}
+                            for k, (_, a) in enumerate(plan)]
                 scores.append([_reproduction_error(self._query_path(e), demos) for e in exported])
                 snapshots.append(exported)
             bar.close()
@@ -240,17 +249,21 @@ class IL2S(Learner):
             torch.set_num_threads(threads)
             torch.set_flush_denormal(False)  # torch's default; it has no getter to restore a caller's choice
         scores = np.array(scores)
-        # best first; the first that also brings the probe starts home is kept (else the best);
-        # a check costs a 5x-long rollout, so only the best len(plan) are tried
-        order = [np.unravel_index(i, scores.shape) for i in np.argsort(scores, axis=None, kind="stable")]
-        home = np.full(scores.shape, -1, dtype=np.int8)  # 1 / 0: brought home or not; -1: not checked
-        mark, kept = order[0]
-        for m, k in order[: len(plan)]:
+        # each copy's best checkpoint, best copy first: the first that also brings every probe start home
+        # is kept; if none does, the one that brings most home (a check costs a 5x-long rollout, so each
+        # copy is checked once: several checkpoints of one copy tend to strand the same starts)
+        best = np.argmin(np.where(np.isfinite(scores), scores, np.inf), axis=0)
+        order = sorted(range(len(plan)), key=lambda k: (scores[best[k], k], k))
+        home = np.full(scores.shape, -1.0)  # the fraction of probe starts brought home; -1: not checked
+        mark, kept = best[order[0]], order[0]
+        for k in order:
+            m = best[k]
             if not np.isfinite(scores[m, k]):
                 break
             home[m, k] = _returns_home(self._query_path(snapshots[m][k]), demos)
-            if home[m, k]:
+            if home[m, k] > home[mark, kept]:
                 mark, kept = m, k
+            if home[m, k] == 1.0:
                 break
         selection = {"selection_scores": scores, "selection_epochs": np.array(marks), "selection_home": home,
                      "selection_tangent": np.array([a == "tangent" for _, a in plan]),
@@ -397,8 +410,8 @@ def _checkpoints(epochs: int, count: int) -> list[int]:
     return marks if epochs > 0 else [0]
 
 
-def _returns_home(path, demos) -> bool:
-    """Whether the flow brings probe starts round the demos home, in the sense of protocol v1.
+def _returns_home(path, demos) -> float:
+    """The fraction of probe starts round the demos that the flow brings home, in the sense of protocol v1.
 
     PROBES starts drawn (fixed seed) from the demos' bounding box enlarged PROBE_BOX times about
     its centre, rolled out for EXTEND_FACTOR times the longest demo's duration, must all come
@@ -427,46 +440,43 @@ def _returns_home(path, demos) -> bool:
     groups = [idx for _, idx in demos.unit_groups]
     tolerances = CONVERGED_FRACTION * np.asarray(demos.group_workspace_sizes())
     steps = -(-EXTEND_FACTOR * max(len(d) for d in demos) // PROBE_STRIDE)
+
+    def home(x) -> np.ndarray:  # per start: every unit group within its tolerance (NaN: not home)
+        return np.all([np.linalg.norm(x[:, idx], axis=1) <= tol for idx, tol in zip(groups, tolerances)], axis=0)
+
     with np.errstate(all="ignore"):
         for step in range(1, steps + 1):
             x = x + dt * path.predict(x)
-            if step % 50 == 0 or step == steps:
-                if all(np.all(np.linalg.norm(x[:, idx], axis=1) <= tol) for idx, tol in zip(groups, tolerances)):
-                    return True
-                if not np.all(np.isfinite(x)):
-                    return False
-    return False
+            # stop early once every start is home or lost (non-finite: it never comes back)
+            if step % 50 == 0 and np.all(home(x) | ~np.isfinite(x).all(axis=1)):
+                break
+    return float(home(x).mean())
 
 
 def _reproduction_error(path, demos) -> float:
-    """How far a model's reproductions stray from the demos: the symmetric mean closest-point distance.
+    """How far a model's reproductions of the demos stray from them: their mean DTW, as protocol v2 scores them.
 
-    Each demo's start is rolled out as in protocol v1 (``dsbench.rollout.reproduce``); per demo,
-    the mean distance from every rollout sample to the nearest demo sample and back, averaged over
-    the demos, in the data's units. Timing-free like DTW, but no alignment to compute. With several
-    unit groups (a pose: m and rad) each group is first scaled by the ratio of the first group's
-    workspace size to its own, so an error counts as much in either and the score is in the first unit.
+    Each demo's start is rolled out as in the protocol (``dsbench.rollout.reproduce``: the demo's
+    own length and time step) and compared with the demo by ``dsbench.metrics.dtw``, in the data's
+    units. Until 0.6 the score was the symmetric mean closest-point distance, which is timing-free:
+    a flow that traces the path but stalls before its end scored well, and on lasa/WShape the kept
+    snapshot (closest-point 3.6 mm) stalled 17 mm short of the goal after the demos' duration
+    (DTW 295 mm). With several unit groups (a pose: m and rad) each group is first scaled by the
+    ratio of the first group's workspace size to its own, so an error counts as much in either and
+    the score is in the first unit.
     """
-    from scipy.spatial import cKDTree
-
     from dsbench import rollout
+    from dsbench.metrics import dtw
 
     sizes = demos.group_workspace_sizes()
-    weights = None
-    if len(sizes) > 1:
-        weights = np.empty(demos.dim)
-        for (_, idx), size in zip(demos.unit_groups, sizes):
-            weights[idx] = sizes[0] / max(size, 1e-12)
+    weights = np.ones(demos.dim)
+    for (_, idx), size in zip(demos.unit_groups, sizes):
+        weights[idx] = sizes[0] / max(size, 1e-12)
     errors = []
     for r, demo in zip(rollout.reproduce(path.predict, demos), demos):
         if not np.all(np.isfinite(r)):
             return float("inf")
-        x = demo.x
-        if weights is not None:
-            r, x = r * weights, x * weights
-        there, _ = cKDTree(x).query(r)  # each rollout sample to its nearest demo sample
-        back, _ = cKDTree(r).query(x)
-        errors.append(0.5 * (there.mean() + back.mean()))
+        errors.append(dtw(r * weights, demo.x * weights))
     return float(np.mean(errors))
 
 

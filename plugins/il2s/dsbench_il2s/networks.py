@@ -138,7 +138,9 @@ class ICNN(nn.Module):
 
 
 class StableDynamics(nn.Module):
-    """f = f̂ − ∇V · ReLU(∇Vᵀf̂ + αV) / ‖∇V‖² with V(x) = σ(g₀(x)) + ε‖x‖², one copy per entry of ``anchors``.
+    """f = f̂ − ∇V · ReLU(∇Vᵀf̂ + αV + βε‖x‖²) / ‖∇V‖² with V(x) = σ(g₀(x)) + ε‖x‖², one copy per entry of ``anchors``.
+
+    So V̇ ≤ −αV − βε‖x‖² ≤ −αV: near the goal, where V ≈ ε‖x‖², V decays at rate α + β (β: ``IL2S.beta``).
 
     g₀ is the ICNN anchored at the goal. ``"value"`` is the paper's g₀ = g(x) − g(0): where g dips
     below g(0) (a convex region around the goal that training does not control), σ(g₀) = 0 and V
@@ -151,7 +153,8 @@ class StableDynamics(nn.Module):
     """
 
     def __init__(self, dim: int, fcnn_widths, icnn_widths, *, alpha: float, eps: float, d: float, kind: str,
-                 damping: float = 0.0, damping_start: float = 0.0, anchors: tuple[str, ...] = ("tangent",)):
+                 damping: float = 0.0, damping_start: float = 0.0, anchors: tuple[str, ...] = ("tangent",),
+                 beta: float = 0.0):
         super().__init__()
         activation(torch.zeros(1), kind, d)  # fail early on an unknown activation
         for anchor in anchors:
@@ -162,7 +165,7 @@ class StableDynamics(nn.Module):
         self.nominal = Nominal(dim, tuple(fcnn_widths), models, damping, damping_start)
         self.icnn = ICNN(dim, tuple(icnn_widths), models)
         self.register_buffer("tangent", torch.tensor([[a == "tangent"] for a in self.anchors], dtype=torch.get_default_dtype()))
-        self.alpha, self.eps, self.d, self.kind = alpha, eps, d, kind
+        self.alpha, self.eps, self.d, self.kind, self.beta = alpha, eps, d, kind, beta
 
     def _with_goal(self, x: torch.Tensor) -> torch.Tensor:
         """x (n, dim) → (models, n + 1, dim): every copy sees the rows and the goal after them."""
@@ -184,7 +187,8 @@ class StableDynamics(nn.Module):
         xa = self._with_goal(x)
         fhat = self.nominal(xa)
         V, grad_v = self.lyapunov(x, xa)
-        violation = torch.relu((grad_v * fhat).sum(-1) + self.alpha * V)
+        x = xa[:, :-1]
+        violation = torch.relu((grad_v * fhat).sum(-1) + self.alpha * V + self.beta * self.eps * (x * x).sum(-1))
         norm2 = (grad_v * grad_v).sum(-1)
         # ∇V = 0 only at the goal, where f̂ = 0 too: no correction there, and no 0/0 in the graph
         safe = norm2 > 0

@@ -123,6 +123,27 @@ def test_goal_is_an_exact_equilibrium(trained):
     assert np.all(np.isfinite(trained.lyapunov_gradient(zero)))
 
 
+def test_goal_terms_are_computed_once_from_the_final_weights_and_survive_a_file(trained, tmp_path):
+    from dsbench_il2s.inference import QueryPath, _goal
+
+    path = trained._path
+    theta = path.theta.copy()
+    theta[path.params.size: path.params.size + path.goal.size] = np.nan
+    _goal(theta, path.layout, np.empty_like(path.work))
+    assert np.array_equal(theta, path.theta)  # h(0), ∇g(0), g(0) of the weights the model holds
+    loaded = IL2S.load(trained.save(tmp_path / "m.npz"))
+    assert np.array_equal(loaded._path.goal, path.goal)
+    zero = np.zeros((1, 2))
+    assert np.array_equal(loaded.predict(zero), zero) and loaded.lyapunov(zero)[0] == 0.0
+    # other weights, other goal terms: nothing is left from a path built before
+    state = dict(trained.state_dict())
+    state["fc0_b"] = state["fc0_b"] + 0.1
+    other = QueryPath(state, alpha=trained.alpha, eps=trained.eps, d=trained.d, kind=trained.activation,
+                      damping=trained.damping, anchor=trained.anchor_)
+    assert not np.array_equal(other.goal[:2], path.goal[:2])
+    assert np.array_equal(other.predict(zero), zero) and other.lyapunov(zero)[0] == 0.0
+
+
 def test_lyapunov_gradient_matches_finite_differences(trained, gshape):
     x = sample_box(gshape, 500, seed=7)
     h = 1e-5
@@ -135,10 +156,15 @@ def test_decrease_condition_holds_over_three_times_the_demo_box(trained, gshape)
     v = trained.lyapunov(x)
     vdot = np.einsum("ij,ij->i", trained.lyapunov_gradient(x), trained.predict(x))
     tol = 1e-9 * (1 + v)
-    assert np.all(vdot <= -trained.alpha * v + tol), f"worst excess {np.max(vdot + trained.alpha * v):.3g}"
-    # the projection, not luck: the nominal dynamics alone break the condition somewhere
+    # V̇ ≤ −αV − βε‖x‖² (x normalised): near the goal, where V ≈ ε‖x‖², the rate is α + β
+    bound = -trained.alpha * v - trained.beta * trained.eps * ((x / trained._path.scale) ** 2).sum(1)
+    assert trained.beta > 0 and np.all(vdot <= bound + tol), f"worst excess {np.max(vdot - bound):.3g}"
+    # the projection, not luck: the nominal dynamics alone break the condition somewhere, and the
+    # correction acts exactly where they do
     term, norm = trained.correction(x)
-    assert np.any(norm > 0) and np.any(norm == 0)
+    nominal_vdot = np.einsum("ij,ij->i", trained.lyapunov_gradient(x), trained.nominal(x))
+    assert np.any(norm > 0)
+    assert np.all(norm[nominal_vdot < bound - tol] == 0) and np.all(norm[nominal_vdot > bound + tol] > 0)
     np.testing.assert_allclose(trained.nominal(x) - term, trained.predict(x), rtol=1e-10, atol=1e-10)
 
 
@@ -177,7 +203,7 @@ def test_compiled_query_path_matches_an_autograd_reimplementation(trained, gshap
     r = (x * x).sum(1).sqrt().detach()
     t = ((r - s["damping_start"]) / (0.25 * s["damping_start"])).clamp(0, 1) if s["damping_start"] > 0 else 1 + 0 * r
     fhat = h(x) - h(zero) - (a.damping * t * t * (3 - 2 * t))[:, None] * x
-    coef = torch.relu((grad_v * fhat).sum(1) + a.alpha * V) / (grad_v * grad_v).sum(1)
+    coef = torch.relu((grad_v * fhat).sum(1) + a.alpha * V + a.beta * a.eps * (x * x).sum(1)) / (grad_v * grad_v).sum(1)
     f = (fhat - coef[:, None] * grad_v).detach().numpy()
     xs = x.detach().numpy() * scale.numpy()
     f = f * scale.numpy()
@@ -280,6 +306,12 @@ def test_fit_keeps_the_candidate_that_reproduces_the_demos_best(gshape):
             IL2S(epochs=1, **bad).fit(gshape)
 
 
+def _copies_best_first(errors: np.ndarray) -> list[tuple[int, int]]:
+    """(checkpoint, copy) of each copy's best checkpoint, best copy first."""
+    best = np.argmin(errors, axis=0)
+    return sorted(((int(best[k]), k) for k in range(errors.shape[1])), key=lambda mk: errors[mk])
+
+
 def test_fit_passes_over_a_candidate_that_strands_a_probe_start(gshape, monkeypatch):
     import dsbench_il2s.learner as module
 
@@ -287,20 +319,45 @@ def test_fit_passes_over_a_candidate_that_strands_a_probe_start(gshape, monkeypa
 
     def first_fails(path, demos):
         calls.append(path)
-        return len(calls) > 1
+        return float(len(calls) > 1)
 
     monkeypatch.setattr(module, "_returns_home", first_fails)
     model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free").fit(gshape)
     sel = model.selection_
-    ranked = [np.unravel_index(i, sel["reproduction_error"].shape) for i in np.argsort(sel["reproduction_error"], axis=None)]
+    ranked = _copies_best_first(sel["reproduction_error"])
     assert len(calls) == 2 and sel["kept"] == ranked[1]
     assert sel["home"][ranked[0]] == 0 and sel["home"][ranked[1]] == 1 and np.sum(sel["home"] >= 0) == 2
 
     calls.clear()
-    monkeypatch.setattr(module, "_returns_home", lambda path, demos: bool(calls.append(path)))
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos: float(bool(calls.append(path))))
     model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free").fit(gshape)
-    # none brings the probes home: the best is kept, after at most one check per candidate
+    # none brings a probe home: the best is kept, after one check per copy (its best checkpoint)
     assert model.selection_["kept"] == ranked[0] and len(calls) == 4
+
+    # none brings every probe home: the one that brings most home is kept, however it scored
+    fractions = iter([0.5, 0.9, 0.7, 0.2])
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos: next(fractions))
+    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free").fit(gshape)
+    assert model.selection_["kept"] == ranked[1] and model.selection_["home"][ranked[1]] == 0.9
+
+
+def test_the_near_goal_rate_brings_a_sluggish_flow_home_within_the_protocol_horizon(trained, gshape):
+    """With h and g switched off (zero weights), V = ε‖x‖² and f̂ = 0: all the motion is the
+    projection's, f = −(α + β)/2 · x. At α alone (β = 0, the 0.5 behaviour) starts 1.5 boxes out
+    close in at 0.125 / s and stop short of the tolerance after 5x the demo duration (lasa/Sharpc's
+    stranded starts); the near-goal rate β brings every one home."""
+    from dsbench_il2s.inference import QueryPath
+    from dsbench_il2s.learner import _returns_home
+
+    state = {k: (np.zeros_like(v) if k.startswith(("fc", "icnn_W", "icnn_b", "icnn_U")) and k != "fc_layers" else v)
+             for k, v in trained.state_dict().items()}
+    x = sample_box(gshape, 100, scale=2.0, seed=11)
+    for beta, home in ((0.0, False), (IL2S().beta, True)):  # the default brings them home
+        flow = QueryPath({**state, "beta": np.array(beta)}, alpha=0.25, eps=0.01, d=0.1, kind="smooth_relu",
+                         damping=0.0, anchor="tangent")
+        np.testing.assert_allclose(flow.predict(x), -(0.25 + beta) / 2 * x, rtol=1e-12)  # batch path
+        np.testing.assert_allclose(flow.predict(x[:3]), -(0.25 + beta) / 2 * x[:3], rtol=1e-12)  # compiled path
+        assert (_returns_home(flow, gshape) == 1.0) is home
 
 
 def test_returns_home_needs_every_probe_start_within_the_protocol_tolerance(gshape):
@@ -313,13 +370,13 @@ def test_returns_home_needs_every_probe_start_within_the_protocol_tolerance(gsha
         def predict(self, x):
             return self.rate * x
 
-    assert _returns_home(Flow(-1.0), gshape)
-    assert not _returns_home(Flow(-0.05), gshape)  # converging, but too slowly for 5x the demo duration
-    assert not _returns_home(Flow(0.0), gshape)
-    assert not _returns_home(Flow(1.0), gshape)
+    assert _returns_home(Flow(-1.0), gshape) == 1.0
+    assert _returns_home(Flow(-0.05), gshape) < 1.0  # converging, but too slowly for 5x the demo duration
+    assert _returns_home(Flow(0.0), gshape) == 0.0
+    assert _returns_home(Flow(1.0), gshape) == 0.0
 
 
-def test_reproduction_error_is_the_symmetric_mean_closest_point_distance(gshape):
+def test_reproduction_error_is_the_mean_dtw_of_the_reproductions(gshape):
     from dsbench_il2s.learner import _reproduction_error
 
     class Still:  # a "model" that never moves: every reproduction stays at its demo's start
@@ -327,11 +384,10 @@ def test_reproduction_error_is_the_symmetric_mean_closest_point_distance(gshape)
         def predict(x):
             return np.zeros_like(x)
 
-    expected = []
-    for demo in gshape:
-        to_start = np.linalg.norm(demo.x - demo.x[0], axis=1)
-        expected.append(0.5 * (0.0 + to_start.mean()))  # start → nearest demo sample is itself
-    assert _reproduction_error(Still, gshape) == pytest.approx(np.mean(expected), rel=1e-12)
+    # the cheapest warping path matches every demo sample to the start: DTW = sqrt(Σ |x_i − x_0|²);
+    # a timing-free score would call this stall half as bad as the demo is long
+    expected = [np.sqrt(np.sum((demo.x - demo.x[0]) ** 2)) for demo in gshape]
+    assert _reproduction_error(Still, gshape) == pytest.approx(np.mean(expected), rel=1e-9)
 
     class Away:
         @staticmethod

@@ -65,11 +65,11 @@ def test_auto_keeps_the_free_fit_when_it_brings_the_probes_home(docking, monkeyp
     import dsbench_il2s.learner as module
 
     calls = []
-    monkeypatch.setattr(module, "_returns_home", lambda path, demos: calls.append(path) or True)
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos: calls.append(path) or 1.0)
     model = IL2S(epochs=4, subsample=20, candidates=1, checkpoints=1).fit(docking)
     assert model.far_field_ == "free" and len(calls) == 1  # one check, one training: LASA fits stay as they were
     calls.clear()
-    monkeypatch.setattr(module, "_returns_home", lambda path, demos: bool(calls.append(path)))
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos: float(bool(calls.append(path))))
     model = IL2S(epochs=4, subsample=20, candidates=1, checkpoints=1).fit(docking)
     assert model.far_field_ == "guided" and len(calls) == 4  # two checks per training
     assert IL2S.load_state_dict  # the flag travels with the model file
@@ -110,8 +110,8 @@ def test_returns_home_asks_each_unit_group_for_its_own_tolerance(docking_pose):
         def predict(self, x):
             return -(x - self.point)
 
-    assert _returns_home(Towards(np.zeros(6)), docking_pose)
-    assert not _returns_home(Towards(stop), docking_pose), "5.9 mm short is not home (tolerance 3.9 mm)"
+    assert _returns_home(Towards(np.zeros(6)), docking_pose) == 1.0
+    assert _returns_home(Towards(stop), docking_pose) == 0.0, "5.9 mm short is not home (tolerance 3.9 mm)"
 
 
 def test_reproduction_error_weighs_radians_against_their_own_workspace(docking_pose):
@@ -122,7 +122,7 @@ def test_reproduction_error_weighs_radians_against_their_own_workspace(docking_p
 
     sizes = docking_pose.group_workspace_sizes()
     w = np.r_[np.ones(3), np.full(3, sizes[0] / sizes[1])]
-    expected = np.mean([0.5 * np.linalg.norm((d.x - d.x[0]) * w, axis=1).mean() for d in docking_pose])
+    expected = np.mean([np.sqrt(np.sum(((d.x - d.x[0]) * w) ** 2)) for d in docking_pose])
     assert _reproduction_error(Still, docking_pose) == pytest.approx(expected, rel=1e-12)
 
 
