@@ -1,5 +1,8 @@
 """Evaluation protocol v2 (see docs/protocol.md): one fitted learner scored on one demo set.
 
+Protocol lodo (``LODO``) scores the same metrics on a demo the learner was not fitted on
+(:func:`leave_one_out`), with the whole dataset as the ``context`` of tolerances and horizons.
+
 An :class:`Evaluation` computes the shared rollouts once, lazily; every metric is an
 :class:`Evaluator` plugin reading from it.
 """
@@ -7,15 +10,20 @@ An :class:`Evaluation` computes the shared rollouts once, lazily; every metric i
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from typing import Callable
 
 import numpy as np
 
 from dsbench import rollout
+from dsbench.errors import DsbenchError
 
 PROTOCOL = "v2"  # v2: sizes, tolerances and errors per unit group (metres and radians never mixed)
+#: leave-one-demo-out on v2's metrics: fit on all demos of a dataset but one, score the one left out
+LODO = "lodo-v1"
+#: what ``dsbench run --protocol`` (and a run file's ``protocol``) takes → the version its rows record
+PROTOCOLS = {"v2": PROTOCOL, "lodo": LODO}
 EXTEND_FACTOR = 5  # `final` and `convergence` roll out 5x the longest demo's length (T_max), every start alike
 N_RANDOM_STARTS = 100
 RANDOM_BOX_SCALE = 1.5
@@ -46,9 +54,12 @@ class Evaluation:
     """Scores on ``coords``, the coordinates of one unit group (default: the first, positions);
     convergence always asks every group to be within its own tolerance."""
 
-    def __init__(self, learner, demos, *, seed: int = 0, fit_s: float | None = None, coords=None):
+    def __init__(self, learner, demos, *, seed: int = 0, fit_s: float | None = None, coords=None, context=None):
         self.learner = learner
         self.demos = demos
+        #: the dataset that sets the workspace (tolerances, the random starts' box) and the horizon (T_max):
+        #: ``demos`` itself, or under protocol lodo the whole dataset while ``demos`` is the held-out demo
+        self.context = demos if context is None else context
         self.seed = seed
         self.fit_s = fit_s
         self.coords = demos.unit_groups[0][1] if coords is None else np.asarray(coords)
@@ -62,7 +73,8 @@ class Evaluation:
 
     def on_group(self, coords) -> "Evaluation":
         """The same fitted learner and rollouts, scored on other coordinates."""
-        other = Evaluation(self.learner, self.demos, seed=self.seed, fit_s=self.fit_s, coords=coords)
+        other = Evaluation(self.learner, self.demos, seed=self.seed, fit_s=self.fit_s, coords=coords,
+                           context=self.context)
         for name in ("reproductions", "extended_finals", "random_finals", "random_starts"):
             if name in self.__dict__:
                 other.__dict__[name] = self.__dict__[name]
@@ -78,7 +90,7 @@ class Evaluation:
     @cached_property
     def tolerances(self) -> np.ndarray:
         """1% of each unit group's workspace size."""
-        return CONVERGED_FRACTION * np.asarray(self.demos.group_workspace_sizes())
+        return CONVERGED_FRACTION * np.asarray(self.context.group_workspace_sizes())
 
     @property
     def tolerance(self) -> float:
@@ -96,20 +108,20 @@ class Evaluation:
         """Each demo's first state rolled out 5·T_max steps (T_max: the longest demo's length) at its own mean dt."""
         x0 = np.stack([d.x[0] for d in self.demos])
         mean_dt = np.array([d.t[-1] - d.t[0] for d in self.demos]) / np.array([len(d) - 1 for d in self.demos])
-        steps = EXTEND_FACTOR * max(len(d) for d in self.demos)
+        steps = EXTEND_FACTOR * max(len(d) for d in self.context)
         return rollout.extended(self.predict, x0, mean_dt, steps)
 
     @cached_property
     def random_starts(self) -> np.ndarray:
-        lo, hi = self.demos.bounds
+        lo, hi = self.context.bounds
         centre, half = (lo + hi) / 2, (hi - lo) / 2 * RANDOM_BOX_SCALE
         rng = np.random.default_rng(self.seed)
-        return centre + rng.uniform(-1, 1, size=(N_RANDOM_STARTS, self.demos.dim)) * half
+        return centre + rng.uniform(-1, 1, size=(N_RANDOM_STARTS, self.context.dim)) * half
 
     @cached_property
     def random_finals(self) -> np.ndarray:
-        mean_dt = np.mean([(d.t[-1] - d.t[0]) / (len(d) - 1) for d in self.demos])
-        steps = EXTEND_FACTOR * max(len(d) for d in self.demos)
+        mean_dt = np.mean([(d.t[-1] - d.t[0]) / (len(d) - 1) for d in self.context])
+        steps = EXTEND_FACTOR * max(len(d) for d in self.context)
         return rollout.extended(self.predict, self.random_starts, np.full(N_RANDOM_STARTS, mean_dt), steps)
 
     def run(self, evaluators: dict[str, Evaluator]) -> dict[str, dict]:
@@ -140,6 +152,22 @@ class Evaluation:
                 "unit": ev.unit.format(L=length, T=tunit),
             }
         return out
+
+
+def leave_one_out(demos, fold: int):
+    """Fold ``fold`` of protocol lodo: (the dataset without demo ``fold``, to fit on; that demo alone, to score).
+
+    Both keep the dataset's goal frame, units and name (the goal is an input of a DS policy, not
+    something it learns)."""
+    if len(demos) < 2:
+        raise DsbenchError(f"dataset {demos.name} has {len(demos)} demo; protocol lodo (leave one demo out) "
+                           "needs at least 2 (use --protocol v2)")
+    if not 0 <= fold < len(demos):
+        raise DsbenchError(f"fold {fold} of dataset {demos.name}: it has demos 0..{len(demos) - 1}")
+    meta = {**demos.meta, "lodo_fold": fold}
+    train = replace(demos, demos=tuple(d for i, d in enumerate(demos.demos) if i != fold), meta=meta)
+    held = replace(demos, demos=(demos.demos[fold],), meta=meta)
+    return train, held
 
 
 def _distance(finals: np.ndarray) -> np.ndarray:

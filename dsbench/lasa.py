@@ -3,6 +3,9 @@
 30 motions (26 single patterns, Multi_Models_1..4), 7 demos each, 1000 samples, positions in mm,
 time in s, goal at the origin. The files are read with scipy directly: importing the package
 prints to stdout, and its licence forbids copying the data into this repository.
+
+Splits (docs/protocol.md): ``lasa/tune`` (the six shapes every learner's defaults were chosen on;
+``lasa/six`` is its old name) and ``lasa/heldout`` (the other 24, which nothing may be tuned on).
 """
 
 from __future__ import annotations
@@ -19,7 +22,11 @@ SHAPES = (
     "Sharpc", "Sine", "Snake", "Spoon", "Sshape", "Trapezoid", "Worm", "WShape", "Zshape",
     "Multi_Models_1", "Multi_Models_2", "Multi_Models_3", "Multi_Models_4",
 )
-SIX = ("Angle", "CShape", "GShape", "PShape", "Sshape", "Worm")
+#: the tuning split: every learner's defaults (and any model selection) may use these six shapes only
+TUNE = ("Angle", "CShape", "GShape", "PShape", "Sshape", "Worm")
+#: the held-out split: the other 24 shapes, never used to choose anything; the headline leaderboard
+HELDOUT = tuple(s for s in SHAPES if s not in TUNE)
+SIX = TUNE  # `lasa/six`, the name the tuning shapes had before the split: an alias of `lasa/tune`
 
 
 def data_dir() -> Path:

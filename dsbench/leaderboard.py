@@ -2,7 +2,9 @@
 
 Per entry (a learner with its parameter overrides): mean ± std of each metric, pooled over every
 demo of every dataset and seed for per-demo metrics, over datasets and seeds for the others;
-the rank of each entry per metric (1 is best), the mean rank, and a per-dataset table.
+with at least ``stats.MIN_DATASETS`` datasets also a 95% bootstrap interval over datasets, ties
+where intervals overlap and a paired test of the top two (:mod:`dsbench.stats`); the rank of each
+entry per metric (1 is best), the mean rank, and a per-dataset table.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import json
 import numpy as np
 import pandas as pd
 
-from dsbench import registry
+from dsbench import registry, stats
 from dsbench.errors import DsbenchError
 
 DEFAULT_METRICS = ("dtw", "rmse", "frechet", "sea", "vrmse", "final", "convergence", "fit_s", "infer_us", "throughput")
@@ -23,6 +25,33 @@ TASK_METRICS = ("task_success", "task_time", "task_pos_err", "task_rot_err", "ta
                 "fit_s", "infer_us")
 #: the columns of the outcome table, in order (dsbench.ur5e.tasks.OUTCOMES)
 OUTCOME_COLUMNS = ("success", "collision", "guard_stop", "joint_limit", "timeout", "error")
+#: what the header says about a registered split (docs/protocol.md, *Splits*)
+SPLITS = {
+    "lasa/heldout": "the held-out shapes, on which no default and no model selection was chosen",
+    "lasa/tune": "the tuning shapes, on which every learner's defaults were chosen (they flatter every learner)",
+    "lasa/all": "tuning and held-out shapes together (`lasa/heldout` is the fair comparison)",
+}
+
+
+def protocol_family(version) -> str:
+    """``lodo`` for leave-one-demo-out rows (lodo-v1, ...), else ``v2`` (v1 and v2 rows: every demo scored)."""
+    return "lodo" if isinstance(version, str) and version.startswith("lodo") else "v2"
+
+
+def families(df: pd.DataFrame) -> list[str]:
+    """The protocol families of a store's rows (a frame without a protocol column is v2)."""
+    if "protocol" not in df.columns:
+        return ["v2"]
+    return sorted({protocol_family(v) for v in df["protocol"]})
+
+
+def check_one_protocol(df: pd.DataFrame) -> str:
+    """The store's one protocol family; rows of v2 and of lodo measure different things and never share a table."""
+    found = families(df)
+    if len(found) > 1:
+        raise DsbenchError("the results hold rows of protocols v2 and lodo, which measure different things; "
+                           "pick one with `dsbench leaderboard --protocol v2` (or lodo), or keep them in separate stores")
+    return found[0]
 
 
 def has_task_runs(df: pd.DataFrame) -> bool:
@@ -120,12 +149,15 @@ def _pooled(rows: pd.DataFrame, metric: str, per_demo: bool) -> tuple[float, flo
 
 
 def latest(df: pd.DataFrame) -> pd.DataFrame:
-    """One row per (learner, parameters, dataset, seed): the newest, so a rerun under a new plugin
-    version supersedes the old row instead of being pooled with it. Datasets get their short names."""
+    """One row per (learner, parameters, dataset, seed, fold): the newest, so a rerun under a new plugin
+    version supersedes the old row instead of being pooled with it. Datasets get their short names;
+    ``fold`` is -1 for rows that score every demo (protocol v2, and rows written before folds existed)."""
     from dsbench.runner import short_dataset_name
 
+    df = df.copy()
+    df["fold"] = df["fold"].fillna(-1).astype(int) if "fold" in df.columns else -1
     ordered = df.sort_values("date", kind="stable")
-    out = ordered.drop_duplicates(["learner", "params", "dataset", "seed"], keep="last").sort_index().copy()
+    out = ordered.drop_duplicates(["learner", "params", "dataset", "seed", "fold"], keep="last").sort_index().copy()
     out["dataset"] = out["dataset"].map(short_dataset_name)
     return out
 
@@ -135,22 +167,38 @@ def coverage_note(df: pd.DataFrame) -> str | None:
     pool different jobs), else None."""
     df = latest(df)
     df = df[df["status"] == "ok"]
-    cover = {entry_label(l, p): frozenset(zip(g["dataset"], g["seed"]))
+    cover = {entry_label(l, p): frozenset(zip(g["dataset"], g["seed"], g["fold"]))
              for (l, p), g in df.groupby(["learner", "params"], sort=True)}
     if len(set(cover.values())) <= 1:
         return None
     parts = []
     for entry, pairs in cover.items():
-        n_data, n_seeds = len({d for d, _ in pairs}), len({s for _, s in pairs})
+        n_data, n_seeds = len({d for d, _, _ in pairs}), len({s for _, s, _ in pairs})
         parts.append(f"{entry} {len(pairs)} jobs ({n_data} datasets, {n_seeds} seeds)")
     return ("Entries were scored on different datasets × seeds, so their means pool different jobs: "
             + "; ".join(parts) + ".")
 
 
-def summary(df: pd.DataFrame, metrics=DEFAULT_METRICS) -> tuple[pd.DataFrame, dict]:
-    """One row per entry: <metric> mean, <metric>_std, rank_<metric>, mean_rank, jobs, failed."""
+def dataset_values(rows: pd.DataFrame, metric: str, per_demo: bool) -> pd.Series:
+    """One value per dataset: the metric's mean over the dataset's demos, seeds (and lodo folds) in ``rows``;
+    the unit the bootstrap resamples and the paired test pairs."""
+    return pd.Series({ds: _pooled(g, metric, per_demo)[0] for ds, g in rows.groupby("dataset", sort=True)},
+                     dtype=float)
+
+
+def _entries(df: pd.DataFrame) -> pd.DataFrame:
     df = latest(df)
     df["entry"] = [entry_label(l, p) for l, p in zip(df["learner"], df["params"])]
+    return df
+
+
+def summary(df: pd.DataFrame, metrics=DEFAULT_METRICS) -> tuple[pd.DataFrame, dict]:
+    """One row per entry: <metric> mean, <metric>_std, <metric>_lo and _hi (the 95% bootstrap interval
+    over datasets, NaN when ``intervals`` is off), rank_<metric>, tie_<metric>, mean_rank, jobs, failed,
+    seeds, datasets. ``table.attrs["intervals"]``: whether every ranked entry has ``stats.MIN_DATASETS``
+    datasets, so that intervals and ties are shown."""
+    check_one_protocol(df)
+    df = _entries(df)
     ok = df[df["status"] == "ok"]
     metrics = [m for m in metrics if m in ok.columns]
     units = {}
@@ -164,6 +212,8 @@ def summary(df: pd.DataFrame, metrics=DEFAULT_METRICS) -> tuple[pd.DataFrame, di
         for m in metrics:
             per_demo = getattr(evaluator_of(m), "per_demo", False)
             rec[m], rec[f"{m}_std"] = _pooled(good, m, per_demo)
+            rec[f"{m}_lo"], rec[f"{m}_hi"] = stats.bootstrap_ci(dataset_values(good, m, per_demo))
+        rec["datasets"] = int(good["dataset"].nunique())
         out.append(rec)
     table = pd.DataFrame(out)
     if table.empty:
@@ -171,26 +221,59 @@ def summary(df: pd.DataFrame, metrics=DEFAULT_METRICS) -> tuple[pd.DataFrame, di
     learner_of = {entry_label(l, p): l for l, p in zip(df["learner"], df["params"])}
     table["reference"] = table["entry"].map(lambda e: is_reference(learner_of[e]))
     # references (the oracle) are ranked among themselves only: the learners' ranks ignore them
-    ranked_rows = ~table["reference"]
+    ranked_rows = ~table["reference"] & (table["jobs"] > table["failed"])
+    intervals = bool(ranked_rows.any()) and int(table.loc[ranked_rows, "datasets"].min()) >= stats.MIN_DATASETS
     for m in metrics:
         higher = getattr(evaluator_of(m), "higher_is_better", False)
-        table[f"rank_{m}"] = table[m].where(ranked_rows).rank(ascending=not higher, method="min", na_option="bottom")
-        table.loc[table["jobs"] == table["failed"], f"rank_{m}"] = np.nan  # nothing to rank: no ok job
-        table.loc[table["reference"], f"rank_{m}"] = np.nan
+        if intervals:  # ranks whose intervals overlap are ties (stats.tie_ranks)
+            table[f"rank_{m}"], table[f"tie_{m}"] = stats.tie_ranks(
+                table[m].where(ranked_rows), table[f"{m}_lo"], table[f"{m}_hi"], higher_is_better=higher)
+        else:
+            table[[f"{m}_lo", f"{m}_hi"]] = np.nan
+            table[f"rank_{m}"] = table[m].where(ranked_rows).rank(ascending=not higher, method="min", na_option="bottom")
+            table[f"tie_{m}"] = False
+        table.loc[~ranked_rows, f"rank_{m}"] = np.nan  # a reference, or nothing to rank: no ok job
     ranked = [m for m in metrics if m not in ("fit_s", "infer_us", "throughput")]  # accuracy ranks only
     table["mean_rank"] = table[[f"rank_{m}" for m in ranked]].mean(axis=1) if ranked else np.nan
     table = table.sort_values(["mean_rank", "entry"], na_position="last").reset_index(drop=True)
     # the best parameter set of each learner: its lowest mean rank (first after the sort)
     table["learner"] = table["entry"].map(learner_of)
     table["best"] = ~table["learner"].duplicated()
+    table.attrs["intervals"] = intervals
     return table, units
+
+
+def paired_top_two(df: pd.DataFrame, table: pd.DataFrame, metric: str) -> dict | None:
+    """The Wilcoxon signed-rank test (:func:`dsbench.stats.paired_test`) of the table's first two ranked
+    entries on ``metric``, paired by dataset (each dataset's mean over demos and seeds), or None when the
+    table has no intervals or fewer than two ranked entries."""
+    ranked = table[table["mean_rank"].notna()]
+    if not table.attrs.get("intervals") or len(ranked) < 2 or metric not in table.columns:
+        return None
+    a, b = ranked["entry"].iloc[0], ranked["entry"].iloc[1]
+    ok = _entries(df)
+    ok = ok[ok["status"] == "ok"]
+    per_demo = getattr(evaluator_of(metric), "per_demo", False)
+    va = dataset_values(ok[ok["entry"] == a], metric, per_demo)
+    vb = dataset_values(ok[ok["entry"] == b], metric, per_demo)
+    common = va.index.intersection(vb.index)
+    result = stats.paired_test(va[common].to_numpy(), vb[common].to_numpy())
+    higher = getattr(evaluator_of(metric), "higher_is_better", False)
+    return {**result, "a": a, "b": b, "metric": metric, "higher_is_better": higher}
+
+
+def paired_line(test: dict) -> str:
+    better = "higher" if test["higher_is_better"] else "lower"
+    a_better = test["a_higher"] if test["higher_is_better"] else test["a_lower"]
+    return (f"**Paired test of the top two** ({test['metric']}, one value per dataset: its mean over demos and seeds): "
+            f"{test['a']} vs {test['b']} on {test['n']} datasets, Wilcoxon signed-rank p = {fmt(test['p'])} "
+            f"(two-sided); {test['a']} is {better} on {a_better} of {test['n']}.")
 
 
 def per_dataset(df: pd.DataFrame, metric: str) -> pd.DataFrame:
     """Rows: datasets; columns: entries; cells: (mean, std) of ``metric`` over demos and seeds."""
     per_demo = getattr(evaluator_of(metric), "per_demo", False)
-    df = latest(df)
-    df["entry"] = [entry_label(l, p) for l, p in zip(df["learner"], df["params"])]
+    df = _entries(df)
     ok = df[df["status"] == "ok"]
     cells = {}
     for (dataset, entry), group in ok.groupby(["dataset", "entry"], sort=True):
@@ -219,8 +302,53 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def _rank(value) -> str:
-    return "–" if value is None or np.isnan(value) else str(int(value))
+def _rank(value, tied: bool = False) -> str:
+    return "–" if value is None or np.isnan(value) else ("=" if tied else "") + str(int(value))
+
+
+def registered_split(datasets) -> str | None:
+    """The registered group (``lasa/heldout``) whose members are exactly ``datasets``, else None."""
+    wanted = set(datasets)
+    regs = registry.datasets()
+    names = [n for n in SPLITS if n in regs.names()] + regs.names()  # lasa/tune before its alias lasa/six
+    for name in names:
+        target = regs.entry(name).target
+        if isinstance(target, (list, tuple)) and set(target) == wanted:
+            return name
+    return None
+
+
+def context_lines(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
+    """What a reader needs before the numbers: the protocol when it is lodo, the split, the seeds and how
+    the intervals and ties are made (or why there are none)."""
+    rows = latest(df)
+    ok = rows[rows["status"] == "ok"]
+    lines = []
+    if families(df) == ["lodo"]:
+        lines.append("**Protocol: leave one demo out** (lodo-v1): each dataset is fitted once per demo, on all its "
+                     "other demos, and scored on the demo it did not see, reproduced from that demo's start; per-demo "
+                     "metrics pool the held-out demos, `ok jobs` counts folds (docs/protocol.md, *Leave one demo out*).")
+    datasets = sorted(rows["dataset"].unique())
+    split = registered_split(datasets)
+    if split is not None:
+        lines.append(f"**Split:** `{split}`, {len(datasets)} datasets" + (f": {SPLITS[split]}." if split in SPLITS else "."))
+    else:
+        lines.append(f"**Split:** {len(datasets)} dataset{'s' * (len(datasets) != 1)}, not a registered split.")
+    seeds = sorted(int(x) for x in ok["seed"].unique())
+    lines.append(f"**Seeds:** {len(seeds)} ({', '.join(map(str, seeds))}) per dataset.")
+    if table.attrs.get("intervals"):
+        lines.append(f"**Intervals:** [low, high] is the {stats.CONFIDENCE:.0%} percentile bootstrap interval of the mean "
+                     f"over datasets: datasets (shapes) resampled with replacement, never demos, each one's value its "
+                     f"mean over demos and seeds; {stats.N_RESAMPLES:,} resamples, fixed seed. **Ties:** down the table "
+                     "by mean, an entry whose interval overlaps that of the best entry of its group shares that rank, "
+                     "marked `=`; the first that does not opens the next group.")
+    else:
+        ranked = ~table["reference"] & (table["jobs"] > table["failed"])
+        n = int(table.loc[ranked, "datasets"].min()) if ranked.any() else 0
+        lines.append(f"**Intervals:** none: an entry has {n} dataset{'s' * (n != 1)}, and a bootstrap over datasets "
+                     f"needs at least {stats.MIN_DATASETS} (over one it means nothing); cells are mean ± std over "
+                     "demos and seeds, and only equal values tie.")
+    return lines
 
 
 def render(df: pd.DataFrame, fmt_name: str = "md", metrics=None, detail_metric: str | None = None,
@@ -233,11 +361,21 @@ def render(df: pd.DataFrame, fmt_name: str = "md", metrics=None, detail_metric: 
     metrics = [m for m in metrics if m in table.columns]
     if fmt_name == "csv":
         return table.to_csv(index=False)
+    intervals = table.attrs["intervals"]
     detail = per_dataset(df, detail_metric) if detail_metric in table.columns else pd.DataFrame()
+    test = paired_top_two(df, table, detail_metric)
+    context = context_lines(df, table)
     head = [f"{m} ({units[m]})" if units.get(m) else m for m in metrics]
+
+    def cell(r, m):
+        rank = _rank(r["rank_" + m], r["tie_" + m])
+        if intervals and not np.isnan(r[m + "_lo"]):
+            return f"{fmt(r[m])} [{fmt(r[m + '_lo'])}, {fmt(r[m + '_hi'])}] ({rank})"
+        return f"{fmt(r[m])} ± {fmt(r[m + '_std'])} ({rank})"
+
     body = []
     for _, r in table.iterrows():
-        cells = [f"{fmt(r[m])} ± {fmt(r[m + '_std'])} ({_rank(r['rank_' + m])})" for m in metrics]
+        cells = [cell(r, m) for m in metrics]
         star = " ★" if r["best"] and (table["learner"] == r["learner"]).sum() > 1 else ""
         ref = " (reference, not ranked)" if r["reference"] else ""
         body.append([f"**{r['entry']}**{star}{ref}", fmt(r["mean_rank"]), f"{r['jobs'] - r['failed']}/{r['jobs']}",
@@ -252,20 +390,25 @@ def render(df: pd.DataFrame, fmt_name: str = "md", metrics=None, detail_metric: 
             trs = "".join("<tr>" + "".join(f"<td>{c.replace('**', '')}</td>" for c in r) + "</tr>" for r in rows)
             return f"<table><thead><tr>{th}</tr></thead><tbody>{trs}</tbody></table>"
 
-        pre = "".join(f"<p>{line}</p>" for line in header_lines or [])
+        pre = "".join(f"<p>{line}</p>" for line in [*(header_lines or []), *(c.replace("**", "") for c in context)])
+        post = f"<p>{paired_line(test).replace('**', '')}</p>" if test else ""
         return (f"<!doctype html><meta charset='utf-8'><title>dsbench leaderboard</title>{pre}"
-                f"<h2>Summary</h2>{html(main_header, body)}"
+                f"<h2>Summary</h2>{html(main_header, body)}{post}"
                 f"<h2>{detail_metric} per dataset</h2>{html(detail_header, detail_rows)}\n")
     if fmt_name != "md":
         raise DsbenchError(f"unknown leaderboard format {fmt_name!r} (use md, csv or html)")
     parts = ["# dsbench leaderboard", ""]
     parts += [*(header_lines or []), ""] if header_lines else []
+    parts += [line for c in context for line in (c, "")]
     note = coverage_note(df)
     parts += [f"**Note:** {note}", ""] if note else []
-    parts += ["Each cell: mean ± std (rank). Per-demo metrics pool every demo of every dataset and seed;",
+    cell_text = "mean [95% interval] (rank; =k a tie)" if intervals else "mean ± std (rank)"
+    parts += [f"Each cell: {cell_text}. Per-demo metrics pool every demo of every dataset and seed;",
               "`mean rank` averages the accuracy ranks (timings excluded); ★ marks each learner's best parameter set.",
               "Protocol: docs/protocol.md.", "",
-              _md_table(main_header, body), "", f"## {detail_metric} per dataset (mean ± std over demos and seeds)", "",
+              _md_table(main_header, body), ""]
+    parts += [paired_line(test), ""] if test else []
+    parts += [f"## {detail_metric} per dataset (mean ± std over demos and seeds)", "",
               _md_table(detail_header, detail_rows), ""]
     runs = outcomes(df)
     if not runs.empty:

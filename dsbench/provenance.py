@@ -43,8 +43,8 @@ def versions_for(cls) -> dict[str, str]:
 
 #: dsbench modules that only present or transport results: editing them cannot change a row, so
 #: they stay out of the code hash (everything else in the package, protocol and sim included, is in)
-PRESENTATION_ONLY = ("cli.py", "__main__.py", "leaderboard.py", "report", "figures", "executors", "provenance.py",
-                     "results.py", "bench.py", "testing.py", "errors.py")
+PRESENTATION_ONLY = ("cli.py", "__main__.py", "leaderboard.py", "stats.py", "report", "figures", "executors",
+                     "provenance.py", "results.py", "bench.py", "testing.py", "errors.py")
 
 
 def _hash_tree(root: Path, skip=()) -> str:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from dsbench import provenance, registry
 from dsbench.errors import DsbenchError, UnknownNameError
-from dsbench.evaluation import PROTOCOL
+from dsbench.evaluation import PROTOCOL, PROTOCOLS
 from dsbench.results import ResultsStore
 
 DEFAULT_TIMEOUT = 1800.0
@@ -33,19 +33,24 @@ class Job:
     versions: dict = field(default_factory=dict)
     data_hash: str = ""  # content hash of the loaded demonstrations
     code: dict = field(default_factory=dict)  # source hash of each package the result depends on
+    protocol: str = PROTOCOL  # the version rows record: v2, or lodo-v1 (leave one demo out)
+    fold: int | None = None  # protocol lodo: the index of the demo held out (None: every demo is scored)
 
     @property
     def key(self) -> str:
         # what changes a result: the code (not its version string), the data, the protocol, the job
         ident = {
             "learner": self.learner, "params": self.params, "dataset": self.dataset, "seed": self.seed,
-            "versions": self.versions, "data": self.data_hash, "code": self.code, "protocol": PROTOCOL,
+            "versions": self.versions, "data": self.data_hash, "code": self.code, "protocol": self.protocol,
         }
+        if self.fold is not None:  # only lodo jobs have one: a v2 job's key is what it always was
+            ident["fold"] = self.fold
         return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:24]
 
     def label(self) -> str:
         extra = ",".join(f"{k}={v}" for k, v in sorted(self.params.items()))
-        return f"{self.learner}{'[' + extra + ']' if extra else ''} on {self.dataset} seed {self.seed}"
+        fold = f" fold {self.fold}" if self.fold is not None else ""
+        return f"{self.learner}{'[' + extra + ']' if extra else ''} on {self.dataset} seed {self.seed}{fold}"
 
 
 # -- job list ------------------------------------------------------------------------------------
@@ -148,10 +153,23 @@ def check_seed(seed) -> None:
         raise DsbenchError(f"seed {seed!r} is not an integer >= 0 (pass -s 0, -s 1, ... or seeds = [0, 1] in the run file)")
 
 
+def protocol_version(name: str) -> str:
+    """The version rows record for a protocol name (``v2``, ``lodo``; a version such as ``lodo-v1`` is itself)."""
+    if name in PROTOCOLS:
+        return PROTOCOLS[name]
+    if name in PROTOCOLS.values():
+        return name
+    raise DsbenchError(f"unknown protocol {name!r} (use {' or '.join(PROTOCOLS)}; docs/protocol.md defines them)")
+
+
 def make_jobs(learners: list[str], datasets: list[str], seeds: list[int],
-              params: dict[str, dict | list[dict]] | None = None) -> list[Job]:
-    """The job list; ``params[learner]`` is one set of overrides or a list of them (a grid)."""
+              params: dict[str, dict | list[dict]] | None = None, protocol: str = "v2") -> list[Job]:
+    """The job list; ``params[learner]`` is one set of overrides or a list of them (a grid).
+
+    Under protocol ``lodo`` each (learner, parameters, dataset, seed) is one job per demo of the
+    dataset (its fold: that demo is held out), so folds run in parallel and are cached one by one."""
     params = params or {}
+    version = protocol_version(protocol)
     for name in learners:
         registry.learners().entry(name)
     unknown = sorted(set(params) - set(learners))
@@ -166,10 +184,17 @@ def make_jobs(learners: list[str], datasets: list[str], seeds: list[int],
     for seed in seeds:
         check_seed(seed)
     names = expand_datasets(datasets)
-    hashes = {}
+    hashes, folds = {}, {}
     for name in names:
         # bad data stops the run here, with one line, before any job starts
-        hashes[name] = provenance.demos_fingerprint(load_dataset(name))
+        demos = load_dataset(name)
+        hashes[name] = provenance.demos_fingerprint(demos)
+        folds[name] = [None]
+        if version != PROTOCOL:
+            if len(demos) < 2:
+                raise DsbenchError(f"protocol lodo leaves one demo out, but dataset {short_dataset_name(name)} has "
+                                   f"{len(demos)} demo; it needs at least 2 (run it with --protocol v2)")
+            folds[name] = list(range(len(demos)))
     jobs = []
     for learner in learners:
         versions = learner_versions(learner)
@@ -177,7 +202,9 @@ def make_jobs(learners: list[str], datasets: list[str], seeds: list[int],
         for one in param_sets[learner]:
             for dataset in names:
                 for seed in seeds:
-                    jobs.append(Job(learner, dataset, int(seed), dict(one), versions, hashes[dataset], code))
+                    for fold in folds[dataset]:
+                        jobs.append(Job(learner, dataset, int(seed), dict(one), versions, hashes[dataset], code,
+                                        version, fold))
     return jobs
 
 
@@ -217,7 +244,8 @@ def _row(job: Job, result: dict, duration: float, store: ResultsStore) -> dict:
     row = {
         "key": job.key, "learner": job.learner, "params": json.dumps(job.params, sort_keys=True),
         "dataset": job.dataset, "seed": job.seed, "status": result["status"], "error": result.get("error", ""),
-        "duration_s": duration, "protocol": PROTOCOL, "versions": json.dumps(job.versions, sort_keys=True),
+        "duration_s": duration, "protocol": job.protocol, "fold": -1 if job.fold is None else job.fold,
+        "versions": json.dumps(job.versions, sort_keys=True),
         "code": json.dumps(job.code, sort_keys=True), "data_hash": job.data_hash,
         "git": provenance.git_revision(), "machine": result.get("machine") or provenance.machine(),
         "date": provenance.now(), "model": "",

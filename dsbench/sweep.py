@@ -2,8 +2,9 @@
 
 A run file (TOML) names what ``dsbench run`` expands into jobs::
 
-    datasets = ["lasa/six"]
-    seeds = [0, 1, 2]
+    datasets = ["lasa/heldout"]
+    seeds = [0, 1, 2]               # default when neither the file nor -s names any: DEFAULT_SEEDS
+    protocol = "lodo"               # optional: v2 (default) or lodo (leave one demo out)
 
     [learners.il2s]                 # fixed overrides: one value each
     epochs = 400
@@ -13,7 +14,7 @@ A run file (TOML) names what ``dsbench run`` expands into jobs::
     [learners.seds]                 # a learner with its defaults
 
 Command-line flags add to it: ``-l``, ``-d``, ``-s``, ``-p LEARNER.NAME=VALUE`` (fixed) and
-``-g LEARNER.NAME=V1,V2`` (an axis; each value JSON).
+``-g LEARNER.NAME=V1,V2`` (an axis; each value JSON); ``--protocol`` overrides the file's.
 """
 
 from __future__ import annotations
@@ -26,6 +27,11 @@ from pathlib import Path
 
 from dsbench.errors import DsbenchError
 
+#: seeds of a run that names none: leaderboards report 3 seeds (docs/protocol.md, *Seeds and intervals*)
+DEFAULT_SEEDS = (0, 1, 2)
+#: protocol of a run that names none
+DEFAULT_PROTOCOL = "v2"
+
 
 @dataclass
 class Sweep:
@@ -34,6 +40,7 @@ class Sweep:
     seeds: list[int] = field(default_factory=list)
     fixed: dict[str, dict] = field(default_factory=dict)
     grid: dict[str, dict[str, list]] = field(default_factory=dict)
+    protocol: str = DEFAULT_PROTOCOL
 
     def param_sets(self) -> dict[str, list[dict]]:
         """Every learner's list of parameter sets: fixed overrides × the product of its axes."""
@@ -96,7 +103,7 @@ def load_run_file(path) -> Sweep:
         raise DsbenchError(f"run file {path}: cannot read it ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         raise DsbenchError(f"run file {path}: not valid TOML ({exc})") from None
-    known = {"learners", "datasets", "seeds"}
+    known = {"learners", "datasets", "seeds", "protocol"}
     extra = sorted(set(data) - known)
     if extra:
         raise DsbenchError(f"run file {path}: unknown key {extra[0]!r} (expected {', '.join(sorted(known))})")
@@ -120,12 +127,22 @@ def load_run_file(path) -> Sweep:
     if not isinstance(seeds, list) or not all(isinstance(s, int) for s in seeds):
         raise DsbenchError(f"run file {path}: 'seeds' must be a list of integers")
     sweep.datasets, sweep.seeds = list(datasets), list(seeds)
+    protocol = data.get("protocol", DEFAULT_PROTOCOL)
+    from dsbench.evaluation import PROTOCOLS
+
+    if protocol not in PROTOCOLS:
+        raise DsbenchError(f"run file {path}: unknown protocol {protocol!r} (use {' or '.join(PROTOCOLS)})")
+    sweep.protocol = protocol
     return sweep
 
 
-def build(args_learners, args_datasets, args_seeds, args_params, args_grid, run_file=None, default_learners=()) -> Sweep:
-    """Merge a run file and command-line flags (flags add learners, datasets and seeds, and override values)."""
+def build(args_learners, args_datasets, args_seeds, args_params, args_grid, run_file=None, default_learners=(),
+          protocol: str | None = None) -> Sweep:
+    """Merge a run file and command-line flags (flags add learners, datasets and seeds, and override values;
+    ``protocol``, the ``--protocol`` flag, overrides the file's)."""
     sweep = load_run_file(run_file) if run_file else Sweep()
+    if protocol is not None:
+        sweep.protocol = protocol
     for name in args_learners or []:
         if name not in sweep.learners:
             sweep.learners.append(name)
@@ -133,7 +150,7 @@ def build(args_learners, args_datasets, args_seeds, args_params, args_grid, run_
     if not sweep.learners:  # a callable picks the defaults for the datasets (some learners apply to some data only)
         sweep.learners = list(default_learners(sweep.datasets) if callable(default_learners) else default_learners)
     sweep.seeds += [s for s in args_seeds or [] if s not in sweep.seeds]
-    sweep.seeds = sweep.seeds or [0]
+    sweep.seeds = sweep.seeds or list(DEFAULT_SEEDS)
     if not sweep.datasets:
         raise DsbenchError("no dataset: pass -d NAME (e.g. -d lasa/six) or list datasets in the run file")
     for learner, values in parse_fixed(args_params, sweep.learners).items():

@@ -14,12 +14,18 @@ from dsbench import registry
 from dsbench.runner import load_dataset
 
 
-def fit_and_evaluate(learner_name: str, params: dict, dataset: str, seed: int, evaluators=None):
+def fit_and_evaluate(learner_name: str, params: dict, dataset: str, seed: int, evaluators=None, fold: int | None = None):
     """Fit one learner on one dataset and score it; returns (learner, demos, fit_s, metrics, details),
-    ``details`` being the evaluators' per-run records (``Evaluation.details``)."""
-    from dsbench.evaluation import Evaluation
+    ``details`` being the evaluators' per-run records (``Evaluation.details``).
+
+    With a ``fold`` (protocol lodo) the learner is fitted on every demo but demo ``fold`` and scored
+    on that demo alone (``demos`` is then the training set)."""
+    from dsbench.evaluation import Evaluation, leave_one_out
 
     demos = load_dataset(dataset)
+    context, scored = demos, demos
+    if fold is not None:
+        demos, scored = leave_one_out(context, fold)
     cls = registry.learners().get(learner_name)
     kwargs = dict(params)
     if "seed" in cls._param_names() and "seed" not in kwargs:
@@ -29,7 +35,7 @@ def fit_and_evaluate(learner_name: str, params: dict, dataset: str, seed: int, e
     learner.fit(demos)
     fit_s = time.perf_counter() - t0
     evs = evaluators if evaluators is not None else {n: registry.evaluators().get(n) for n in registry.evaluators()}
-    evaluation = Evaluation(learner, demos, seed=seed, fit_s=fit_s)
+    evaluation = Evaluation(learner, scored, seed=seed, fit_s=fit_s, context=context)
     metrics = evaluation.run(evs)
     return learner, demos, fit_s, metrics, evaluation.details
 
@@ -38,7 +44,8 @@ def execute(job: dict) -> dict:
     """Run one job (a Job as a dict); never raises. The model comes back as bytes so that a
     worker on another machine needs no shared disk."""
     try:
-        learner, demos, fit_s, metrics, details = fit_and_evaluate(job["learner"], job["params"], job["dataset"], job["seed"])
+        learner, demos, fit_s, metrics, details = fit_and_evaluate(job["learner"], job["params"], job["dataset"], job["seed"],
+                                                                   fold=job.get("fold"))
         with tempfile.TemporaryDirectory() as tmp:
             path = learner.save(Path(tmp) / "model.npz")
             model = path.read_bytes()

@@ -15,13 +15,13 @@ def test_a_plugin_edited_without_a_version_bump_is_run_again(cli, tmp_path, toy_
     site = make_package(tmp_path / "site")
     env = {"PYTHONPATH": str(site)}
     results = tmp_path / "res"
-    first = cli("run", "-l", "decay", "-d", toy_dataset, "--results", results, "-q", env=env)
+    first = cli("run", "-l", "decay", "-d", toy_dataset, "-s", "0", "--results", results, "-q", env=env)
     assert "1 ok, 0 failed, 0 already done" in first.stdout, first.stderr
-    again = cli("run", "-l", "decay", "-d", toy_dataset, "--results", results, "-q", env=env)
+    again = cli("run", "-l", "decay", "-d", toy_dataset, "-s", "0", "--results", results, "-q", env=env)
     assert "0 ok, 0 failed, 1 already done" in again.stdout
     # same distribution version (0.3.1), different code: the old row must not be served
     make_package(site, source=PLUGIN_SOURCE.replace("return -self.rate * self", "return -2.0 * self.rate * self"))
-    edited = cli("run", "-l", "decay", "-d", toy_dataset, "--results", results, "-q", env=env)
+    edited = cli("run", "-l", "decay", "-d", toy_dataset, "-s", "0", "--results", results, "-q", env=env)
     assert "1 ok, 0 failed, 0 already done" in edited.stdout, edited.stderr
     rows = ResultsStore(results).load()
     assert len(rows) == 2 and rows["code"].nunique() == 2 and rows["versions"].nunique() == 1

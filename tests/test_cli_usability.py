@@ -96,17 +96,18 @@ def test_fit_refuses_bad_values_in_one_line(cli, tmp_path, toy_dataset):
 
 # -- 4. the exit status of a run with failed jobs -----------------------------------------------------
 def test_run_with_a_failed_job_exits_1_and_says_how_many(cli, tmp_path, toy_dataset, throwaway_env):
-    res = cli("run", "-l", "decay", "-l", "boom", "-d", toy_dataset, "--results", tmp_path / "r", "-q", "--json",
-              env=throwaway_env)
+    res = cli("run", "-l", "decay", "-l", "boom", "-d", toy_dataset, "-s", "0", "--results", tmp_path / "r", "-q",
+              "--json", env=throwaway_env)
     assert res.returncode == 1, res.stderr
     summary = json.loads(res.stdout)
     assert (summary["ok"], summary["failed"], summary["failed_total"], summary["total"]) == (1, 1, 1, 2)
     # run again: the stored failure is not rerun, and still fails the run
-    res = cli("run", "-l", "decay", "-l", "boom", "-d", toy_dataset, "--results", tmp_path / "r", "-q", env=throwaway_env)
+    res = cli("run", "-l", "decay", "-l", "boom", "-d", toy_dataset, "-s", "0", "--results", tmp_path / "r", "-q",
+              env=throwaway_env)
     assert res.returncode == 1
     assert res.stdout.strip().splitlines()[-1].endswith(
         "FAILED: 1 of 2 jobs, 1 of them from earlier runs (their rows' error column says why; --retry-failed reruns them)")
-    res = cli("run", "-l", "decay", "-d", toy_dataset, "--results", tmp_path / "r", "-q", env=throwaway_env)
+    res = cli("run", "-l", "decay", "-d", toy_dataset, "-s", "0", "--results", tmp_path / "r", "-q", env=throwaway_env)
     assert res.returncode == 0 and "FAILED" not in res.stdout
 
 
@@ -220,6 +221,6 @@ def test_fit_and_run_show_progress_in_a_log_and_q_silences_it(cli, tmp_path, toy
     assert any(line.startswith("fitting decay on ") and line.endswith(" s") for line in res.stderr.splitlines())
     quiet = cli("fit", "-q", "-l", "decay", "-d", toy_dataset, "-o", tmp_path / "m.npz", env=env)
     assert "fitting" not in quiet.stderr
-    res = cli("run", "-l", "decay", "-d", toy_dataset, "--results", tmp_path / "r", env=env)
+    res = cli("run", "-l", "decay", "-d", toy_dataset, "-s", "0", "--results", tmp_path / "r", env=env)
     assert res.returncode == 0, res.stderr
     assert "0/1 jobs done ... " in res.stderr

@@ -58,3 +58,45 @@ def test_a_newer_row_supersedes_the_old_one(results):
     t = table.set_index("entry")
     assert t.loc["b", "jobs"] == 3  # X (new), Y, Y seed 1: the old X row is gone
     assert t.loc["b", "dtw"] == pytest.approx(np.mean([10.0, 10.0, 2.0]))
+
+
+def six_shapes(gap: float, seeds=(0, 1)):
+    """Three learners on the six lasa/tune shapes: a and b close, c far behind."""
+    shapes = ["Angle", "CShape", "GShape", "PShape", "Sshape", "Worm"]
+    out = []
+    for i, shape in enumerate(shapes):
+        for seed in seeds:
+            base = 10.0 + 3.0 * i + seed
+            out.append(row("a", f"lasa/{shape}", [base, base + 1.0], 1.0, seed=seed))
+            out.append(row("b", f"lasa/{shape}", [base + gap, base + 1.0 + gap], 1.0, seed=seed))
+            out.append(row("c", f"lasa/{shape}", [base + 40.0, base + 41.0], 0.5, seed=seed))
+    return pd.DataFrame(out)
+
+
+def test_intervals_ties_and_the_paired_test_with_enough_datasets():
+    df = six_shapes(gap=0.5)
+    table, _ = summary(df, metrics=("dtw", "convergence"))
+    t = table.set_index("entry")
+    assert table.attrs["intervals"] and t.loc["a", "datasets"] == 6
+    assert t.loc["a", "dtw_lo"] < t.loc["a", "dtw"] < t.loc["a", "dtw_hi"]
+    assert (t.loc["a", "rank_dtw"], t.loc["b", "rank_dtw"], t.loc["c", "rank_dtw"]) == (1, 1, 3)
+    assert t.loc["a", "tie_dtw"] and t.loc["b", "tie_dtw"] and not t.loc["c", "tie_dtw"]
+    md = render(df, "md", metrics=("dtw", "convergence"))
+    line = next(x for x in md.splitlines() if x.startswith("| **b** |"))
+    assert f"{t.loc['b', 'dtw']:.1f} [" in line and "(=1)" in line
+    assert "**Split:** `lasa/tune`, 6 datasets: the tuning shapes" in md
+    assert "**Seeds:** 2 (0, 1) per dataset." in md and "95% percentile bootstrap interval" in md
+    # b is worse than a on every shape by 0.5 mm: the interval ties them, the paired test does not
+    paired = next(x for x in md.splitlines() if x.startswith("**Paired test of the top two**"))
+    assert "a vs b on 6 datasets, Wilcoxon signed-rank p = 0.031 (two-sided); a is lower on 6 of 6." in paired
+    assert ",dtw_lo,dtw_hi," in render(df, "csv", metrics=("dtw",)).splitlines()[0]
+    # far apart: no tie
+    t = summary(six_shapes(gap=30.0), metrics=("dtw",))[0].set_index("entry")
+    assert (t.loc["a", "rank_dtw"], t.loc["b", "rank_dtw"], t.loc["c", "rank_dtw"]) == (1, 2, 3)
+    assert not t["tie_dtw"].any()
+
+
+def test_few_datasets_get_no_interval_and_say_why(results):
+    md = render(results, "md", metrics=("dtw",))
+    assert "**Intervals:** none: an entry has 1 dataset, and a bootstrap" in md and "Paired test" not in md
+    assert "**Split:** 2 datasets, not a registered split." in md

@@ -31,7 +31,7 @@ def rows(results):
 
 def test_third_party_learner_is_scored_and_failures_become_rows(cli, env, tmp_path, toy_dataset):
     results = tmp_path / "res"
-    res = cli("run", "-l", "decay", "-l", "sleepy", "-l", "boom", "-d", toy_dataset, "--results", results,
+    res = cli("run", "-l", "decay", "-l", "sleepy", "-l", "boom", "-d", toy_dataset, "-s", "0", "--results", results,
               "--timeout", "20", "-q", env=env)
     assert res.returncode == 1, res.stderr  # a failed job fails the run; the last line says how many
     assert "3 jobs: 1 ok, 2 failed" in res.stdout and res.stdout.strip().splitlines()[-1].endswith(
@@ -48,9 +48,9 @@ def test_third_party_learner_is_scored_and_failures_become_rows(cli, env, tmp_pa
     model = results / df.loc["decay", "model"]
     assert model.is_file() and len(model.stem) == 64
     # finished jobs are never rerun; failed ones only when asked
-    again = cli("run", "-l", "decay", "-l", "boom", "-d", toy_dataset, "--results", results, "-q", env=env)
+    again = cli("run", "-l", "decay", "-l", "boom", "-d", toy_dataset, "-s", "0", "--results", results, "-q", env=env)
     assert "0 ok, 0 failed, 2 already done" in again.stdout
-    retry = cli("run", "-l", "boom", "-d", toy_dataset, "--results", results, "-q", "--retry-failed", env=env)
+    retry = cli("run", "-l", "boom", "-d", toy_dataset, "-s", "0", "--results", results, "-q", "--retry-failed", env=env)
     assert "0 ok, 1 failed, 0 already done" in retry.stdout
     assert len(rows(results)) == 3
 
