@@ -1,10 +1,11 @@
-"""The discrete Fréchet dynamic programme, compiled with numba (already required by tslearn)."""
+"""The discrete Fréchet dynamic programme, compiled with numba (cached on disk: :mod:`dsbench.jit`)."""
 
-import numba
 import numpy as np
 
+from dsbench.jit import njit_cached
 
-@numba.njit(cache=True)
+
+@njit_cached()
 def frechet_dp(d: np.ndarray) -> float:
     """ca[i, j] = max(d[i, j], min(ca[i-1, j], ca[i-1, j-1], ca[i, j-1])); returns ca[-1, -1]."""
     n, m = d.shape

@@ -13,12 +13,19 @@ def rmse(pred: np.ndarray, ref: np.ndarray) -> float:
 
 
 def dtw(pred: np.ndarray, ref: np.ndarray) -> float:
-    """tslearn.metrics.dtw: sqrt of the smallest sum of squared Euclidean distances on a warping path."""
-    from tslearn.metrics import dtw as _dtw
+    """tslearn.metrics.dtw: sqrt of the smallest sum of squared Euclidean distances on a warping path.
 
+    Its recurrence, compiled in :mod:`dsbench.dtw_kernel` so that the compilation is cached on disk
+    (tslearn's cannot be): the same values, bit for bit."""
     if not np.all(np.isfinite(pred)):
         return float("inf")
-    return float(_dtw(pred, ref))
+    from dsbench.dtw_kernel import dtw_cost
+
+    a, b = (np.ascontiguousarray(s, dtype=np.float64) for s in (pred, ref))
+    a, b = (s[:, None] if s.ndim == 1 else s for s in (a, b))  # (T,) is one-dimensional, as in tslearn
+    if not len(a) or not len(b) or a.shape[1] != b.shape[1]:
+        raise ValueError(f"dtw needs two non-empty series of one dimension, not {np.shape(pred)} and {np.shape(ref)}")
+    return float(np.sqrt(dtw_cost(a, b)))
 
 
 def frechet(pred: np.ndarray, ref: np.ndarray) -> float:

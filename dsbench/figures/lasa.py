@@ -6,11 +6,12 @@ import numpy as np
 import pandas as pd
 
 from dsbench import lasa
-from dsbench.figures.context import FigureContext, per_demo
+from dsbench.figures.context import FigureContext, Need, needs, per_demo
 from dsbench.figures.style import DEMO_COLOUR, REPRO_COLOUR, colour, style
 from dsbench.rollout import reproduce
 
 COMPARED = ("il2s", "neum_gpr", "clf_gmr", "seds")
+ACTIVATIONS = ("relu", "smooth_relu")  # fig7
 
 
 def series(ax, label: str) -> None:
@@ -69,6 +70,12 @@ def _save_ready(fig, title: str):
 
 
 # -- figures ---------------------------------------------------------------------------------------
+# each declares with @needs what it reads, so that make_figures runs the missing jobs of all of them in one batch
+def _gshape(ctx: FigureContext) -> list[Need]:
+    return [Need("il2s", ["lasa/GShape"])]
+
+
+@needs(_gshape)
 def fig4(ctx: FigureContext):
     """IL2S on GShape: training loss per epoch; learned field with demos and reproductions."""
     demos = lasa.load_shape("GShape")
@@ -91,6 +98,7 @@ def fig4(ctx: FigureContext):
         return _save_ready(fig, "Fig. 4: IL2S on GShape")
 
 
+@needs(_gshape)
 def fig5(ctx: FigureContext):
     """IL2S on GShape: speed profiles; where the correction acts; Lyapunov level sets."""
     demos = lasa.load_shape("GShape")
@@ -129,6 +137,7 @@ def fig5(ctx: FigureContext):
         return _save_ready(fig, "Fig. 5: IL2S on GShape")
 
 
+@needs(lambda ctx: [Need("il2s", [f"lasa/{shape}" for shape in lasa.SIX])])
 def fig6(ctx: FigureContext):
     """IL2S vector fields of the six patterns."""
     with style() as plt:
@@ -142,12 +151,13 @@ def fig6(ctx: FigureContext):
         return _save_ready(fig, "Fig. 6: IL2S on the six LASA patterns")
 
 
+@needs(lambda ctx: [Need("il2s", ["lasa/GShape"], {"activation": a}) for a in ACTIVATIONS])
 def fig7(ctx: FigureContext):
     """GShape with plain ReLU vs the smoothed ReLU; bottom row zooms on the goal."""
     demos = lasa.load_shape("GShape")
     with style() as plt:
         fig, axes = plt.subplots(2, 2, figsize=(9, 8.5))
-        for col, activation in enumerate(("relu", "smooth_relu")):
+        for col, activation in enumerate(ACTIVATIONS):
             model = ctx.model("il2s", "lasa/GShape", {"activation": activation})
             top, bottom = axes[0, col], axes[1, col]
             draw_field(top, model, demos)
@@ -159,11 +169,17 @@ def fig7(ctx: FigureContext):
         return _save_ready(fig, "Fig. 7: plain vs smoothed ReLU in the ICNN (GShape)")
 
 
-def fig8(ctx: FigureContext):
-    """RMSE and DTW (mean ± 1 std over demos) of the compared learners on the six patterns."""
+def _fig8_learners(ctx: FigureContext) -> list[str]:
     learners = [l for l in COMPARED if l in _installed()]
     if "il2s" not in learners:
         ctx.require("il2s")
+    return learners
+
+
+@needs(lambda ctx: [Need(learner, ["lasa/six"]) for learner in _fig8_learners(ctx)])
+def fig8(ctx: FigureContext):
+    """RMSE and DTW (mean ± 1 std over demos) of the compared learners on the six patterns."""
+    learners = _fig8_learners(ctx)
     with style() as plt:
         fig, axes = plt.subplots(1, 2, figsize=(12, 3.8))
         width = 0.8 / len(learners)
@@ -190,17 +206,24 @@ def _il2s_defaults() -> dict:
     return registry.learners().get("il2s")().get_params()
 
 
-def fig9(ctx: FigureContext):
-    """PShape ablations: the decay rate α and the ICNN depth."""
+def _fig9_settings(ctx: FigureContext) -> dict[str, list[tuple[dict, str]]]:
+    """{what varies: [(IL2S parameters, label), ...]}: α over two decades around its default, 1-3 ICNN layers."""
     ctx.require("il2s")
-    demos = lasa.load_shape("PShape")
     defaults = {**_il2s_defaults(), **ctx.overrides.get("il2s", {})}
     alpha = float(defaults["alpha"])
     widths = list(defaults["icnn_widths"])
-    settings = {
+    return {
         "α": [({"alpha": a}, f"α = {a:g}") for a in (alpha / 10, alpha, alpha * 10)],
         "ICNN depth": [({"icnn_widths": [widths[0]] * n}, f"{n} hidden layer{'s' * (n > 1)}") for n in (1, 2, 3)],
     }
+
+
+@needs(lambda ctx: [Need("il2s", ["lasa/PShape"], params) for options in _fig9_settings(ctx).values()
+                    for params, _ in options])
+def fig9(ctx: FigureContext):
+    """PShape ablations: the decay rate α and the ICNN depth."""
+    settings = _fig9_settings(ctx)
+    demos = lasa.load_shape("PShape")
     with style() as plt:
         fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
         for ax, (title, options) in zip(axes, settings.items()):
@@ -223,11 +246,16 @@ def _installed() -> list[str]:
     return registry.learners().names()
 
 
+def _table1_learners() -> list[str]:
+    return [l for l in (*COMPARED, "linear") if l in _installed()]
+
+
+@needs(lambda ctx: [Need(learner, ["lasa/six"]) for learner in _table1_learners()])
 def table1(ctx: FigureContext) -> pd.DataFrame:
     """Training time and single-state inference time of each learner on the six patterns."""
     from dsbench.provenance import machine
 
-    learners = [l for l in (*COMPARED, "linear") if l in _installed()]
+    learners = _table1_learners()
     out = []
     for learner in learners:
         rows = ctx.rows(learner, ["lasa/six"])

@@ -41,22 +41,34 @@ def save_table(table: pd.DataFrame, out: Path, name: str, title: str) -> list[Pa
 
 
 def make_figures(names, *, out="figures", results="results/lasa", train=True, workers=1, progress=False,
-                 overrides=None, executor=None, dpi: float | None = None, **context) -> list[Path]:
-    """Make the named figures; ``context`` goes to :class:`FigureContext` (UR5e store, learner, starts...)."""
+                 overrides=None, executor=None, dpi: float | None = None, on_written=None, **context) -> list[Path]:
+    """Make the named figures; ``context`` goes to :class:`FigureContext` (UR5e store, learner, starts...).
+
+    First every job the figures need and the stores lack runs, in one batch per store on ``workers``
+    processes (:meth:`FigureContext.prepare`); then each figure is drawn, in order, from the stores, and
+    ``on_written(paths)`` is called with its files."""
     import matplotlib.pyplot as plt
 
     from dsbench.figures import FIGURES
+    from dsbench.progress import Ticker
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    figures = {name: FIGURES[name] for name in names}
+    ctx = FigureContext(results, train=train, overrides=overrides, workers=workers, progress=progress,
+                        executor=executor, **context)
+    if train:
+        ctx.prepare(figures)
     written = []
-    for name in names:
-        ctx = FigureContext(results, train=train, overrides=overrides, workers=workers, progress=progress, figure=name,
-                            executor=executor, **context)
-        made = FIGURES[name](ctx)
-        if isinstance(made, pd.DataFrame):
-            written += save_table(made, out, name, (FIGURES[name].__doc__ or name).strip())
-        else:
-            written += save_figure(made, out, name, dpi)
-            plt.close(made)
+    for name, draw in figures.items():
+        with Ticker(f"figures: making {name}", enabled=progress):  # the UR5e figures simulate, and that takes a while
+            made = draw(ctx.for_figure(name))
+            if isinstance(made, pd.DataFrame):
+                paths = save_table(made, out, name, (draw.__doc__ or name).strip())
+            else:
+                paths = save_figure(made, out, name, dpi)
+                plt.close(made)
+        if on_written is not None:
+            on_written(paths)
+        written += paths
     return written

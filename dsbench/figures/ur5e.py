@@ -10,9 +10,14 @@ import math
 
 import numpy as np
 
-from dsbench.figures.context import FigureContext
+from dsbench.figures.context import FigureContext, Need, needs
 from dsbench.figures.lasa import series
 from dsbench.figures.style import DEMO_COLOUR, style
+
+
+def _model_of(dataset: str):
+    """@needs of a figure that runs ``ctx.robot_learner``'s model of ``dataset`` (from the UR5e store)."""
+    return needs(lambda ctx: [Need(ctx.robot_learner, [dataset], store=ctx.ur5e_store)])
 
 
 def _policy(ctx: FigureContext, dataset: str):
@@ -50,6 +55,7 @@ def _demos_3d(ax, dataset: str) -> None:
     series(ax, "demonstrations")
 
 
+@_model_of("ur5e/grasp")
 def fig11(ctx: FigureContext):
     """Grasping from the eight documented starts (goal frame)."""
     from dsbench.ur5e import tasks
@@ -86,6 +92,7 @@ def fig11(ctx: FigureContext):
         return fig
 
 
+@_model_of("ur5e/grasp")
 def fig13(ctx: FigureContext):
     """Grasping with the satellite displaced at t = 1 s."""
     from dsbench.ur5e import tasks
@@ -119,6 +126,7 @@ def _docking(ctx, condition, start=0):
     return tasks.run("ur5e/docking", _policy(ctx, "ur5e/docking"), start, condition=condition, time_limit=ctx.time_limit)
 
 
+@_model_of("ur5e/docking")
 def fig14(ctx: FigureContext):
     """Docking with the drifting satellite: positions over time and the relative pose error."""
     from dsbench.ur5e import tasks
@@ -150,6 +158,7 @@ def fig14(ctx: FigureContext):
         return fig
 
 
+@_model_of("ur5e/docking")
 def fig15(ctx: FigureContext):
     """Docking under measurement noise on the 100 Hz pose stream (20% dropouts)."""
     from dsbench.ur5e import tasks
