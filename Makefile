@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 PLUGINS := $(sort $(dir $(wildcard plugins/*/pyproject.toml)))
 JOBS ?= 2
 
-.PHONY: env leaderboard test bench clean
+.PHONY: env leaderboard test bench browser clean
 
 env: $(VENV)/.installed
 
@@ -19,13 +19,29 @@ $(VENV)/.installed: pyproject.toml $(wildcard plugins/*/pyproject.toml)
 	$(BIN)/pip install --quiet -e '.[test,ray]' $(addprefix -e ,$(PLUGINS))
 	touch $@
 
+# every learner x the six lasa/six (= lasa/tune) shapes x 3 seeds (the default);
 # the table is written even when jobs failed (it lists them); make still reports the failure
 leaderboard: env
 	status=0; $(BIN)/dsbench run -d lasa/six --results results/lasa -j $(JOBS) || status=$$?; \
-	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/six -o leaderboards/lasa.md && exit $$status
+	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/six -o leaderboards/lasa.md && \
+	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/six --format csv -o leaderboards/lasa.csv && exit $$status
 
 test: env
 	$(BIN)/python -m pytest -q tests $(addsuffix tests,$(PLUGINS))
+
+# the report's browser test (tests/test_report_browser.py) drives the system's headless Chromium through
+# Playwright's Python package (the test extra); `playwright install` would download a browser and fails offline
+browser:
+	@if [ -n "$$DSBENCH_CHROMIUM" ] && [ -x "$$DSBENCH_CHROMIUM" ]; then \
+	    echo "Chromium: $$DSBENCH_CHROMIUM"; \
+	elif command -v chromium >/dev/null || command -v chromium-browser >/dev/null || command -v google-chrome >/dev/null; then \
+	    echo "Chromium: $$(command -v chromium || command -v chromium-browser || command -v google-chrome)"; \
+	elif command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null && command -v chromium; \
+	else \
+	    echo "make browser: no Chromium, and no apt-get as root to install it: install chromium (Debian/Ubuntu:" \
+	         "sudo apt-get install -y chromium) or set DSBENCH_CHROMIUM=/path/to/chromium" >&2; exit 1; \
+	fi
 
 bench: env
 	$(BIN)/dsbench bench -d lasa/GShape

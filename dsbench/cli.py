@@ -180,13 +180,15 @@ def cmd_run(args) -> int:
     from dsbench.runner import make_jobs, run_jobs
 
     sweep = sweeps.build(args.learner, args.dataset, args.seed, args.param, args.grid, args.config,
-                         default_learners=lambda datasets: _learner_names(None, datasets))
+                         default_learners=lambda datasets: _learner_names(None, datasets), protocol=args.protocol)
     param_sets = sweep.param_sets()
-    jobs = make_jobs(sweep.learners, sweep.datasets, sweep.seeds, param_sets)  # refuses bad input, before any job
+    # refuses bad input, before any job
+    jobs = make_jobs(sweep.learners, sweep.datasets, sweep.seeds, param_sets, protocol=sweep.protocol)
     store = writable_store(args.results)
     n_sets = sum(len(v) for v in param_sets.values())
+    folds = " × one fold per demo (protocol lodo)" if sweep.protocol == "lodo" else ""
     print(f"dsbench run: {len(jobs)} jobs ({', '.join(sweep.learners)}: {n_sets} parameter sets × "
-          f"{len(set(j.dataset for j in jobs))} datasets × {len(sweep.seeds)} seeds) → {store.root}", file=sys.stderr)
+          f"{len(set(j.dataset for j in jobs))} datasets × {len(sweep.seeds)} seeds{folds}) → {store.root}", file=sys.stderr)
     executor = make_executor(args.executor, workers=args.jobs, address=args.address, cpus_per_job=args.cpus_per_job,
                              memory_per_job_gb=args.memory_per_job)
     summary = run_jobs(jobs, store, executor=executor, timeout=args.timeout, retry_failed=args.retry_failed,
@@ -214,13 +216,24 @@ def cmd_leaderboard(args) -> int:
         df = df[df["dataset"].isin(wanted)]
         if df.empty:
             raise DsbenchError(f"no results for {', '.join(args.dataset)} in {args.results}")
+    if args.protocol:
+        from dsbench.leaderboard import protocol_family
+
+        df = df[df["protocol"].map(protocol_family) == args.protocol]
+        if df.empty:
+            raise DsbenchError(f"no rows of protocol {args.protocol} in {args.results}")
     metrics = args.metric or None
     command = "dsbench " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     header = [f"Made by `{command}` from {df['key'].nunique()} jobs; {provenance.now()}; protocol {df['protocol'].iloc[0]}.",
               f"Datasets: {', '.join(sorted(df['dataset'].map(short_dataset_name).unique()))}.",
               f"Machines: {'; '.join(sorted(df['machine'].unique()))}. Revisions: {', '.join(sorted(df['git'].unique()))}."]
     kwargs = {"metrics": metrics} if metrics else {}
-    text = render(df, args.format, detail_metric=args.detail, header_lines=header, **kwargs)
+    if args.format == "html":  # the report's tables (sortable, styled), without its pictures
+        from dsbench.report.page import tables_page
+
+        text = tables_page(df, detail_metric=args.detail, header_lines=header, **kwargs)
+    else:
+        text = render(df, args.format, detail_metric=args.detail, header_lines=header, **kwargs)
     if args.output:
         out = Path(args.output)
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -308,13 +321,40 @@ def cmd_figures(args) -> int:
     unknown = [n for n in names if n not in FIGURES]
     if unknown:
         raise DsbenchError(f"unknown figure {unknown[0]!r} (choose from {', '.join(FIGURES)})")
-    for name in names:  # one at a time, so that each path shows as soon as its figure is made
-        with Ticker(f"figures: making {name}", enabled=not args.quiet):  # it trains and simulates too
-            paths = make_figures([name], out=args.out, results=args.results, train=not args.no_train,
-                                 workers=args.jobs, progress=not args.quiet, ur5e_results=args.ur5e_results,
-                                 robot_learner=args.robot_learner, dpi=args.dpi)
-        for path in paths:
-            print(path, flush=True)
+    # the missing jobs of all of them run first, -j at a time; each path shows as soon as its figure is made
+    make_figures(names, out=args.out, results=args.results, train=not args.no_train, workers=args.jobs,
+                 progress=not args.quiet, ur5e_results=args.ur5e_results, robot_learner=args.robot_learner,
+                 dpi=args.dpi, on_written=lambda paths: print(*paths, sep="\n", flush=True))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from dsbench.report import build_report
+
+    # the command as it can be rerun (sys.argv is another program's when main() is called in-process)
+    words = ["dsbench", "report", "--results", str(args.results), "-o", str(args.output)]
+    words += [w for d in args.dataset or [] for w in ("-d", d)] + (["--protocol", args.protocol] if args.protocol else [])
+    words += ["--no-sim"] * args.no_sim + ["--no-fields"] * args.no_fields
+    command = " ".join(shlex.quote(w) for w in words)
+    info = build_report(args.results, args.output, command=command, datasets=args.dataset, protocol=args.protocol,
+                        workers=args.jobs, progress=not args.quiet, fields=not args.no_fields, sim=not args.no_sim,
+                        log=None if args.quiet else lambda line: print(line, file=sys.stderr))
+    print(info.line())
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from dsbench.report import plot_model
+
+    info = plot_model(args.model, args.dataset, args.output, start=args.start, grid=args.grid, dpi=args.dpi)
+    if args.json:
+        print(dump_json(info))
+    else:
+        extra = ", level sets" if info["level_sets"] else ""
+        roll = (f"; the rollout from --start ends {info['rollout']['end_distance']:.3g} from the goal"
+                if "rollout" in info else "")
+        print(f"drew {info['learner']} on {info['dataset'] or 'its field'} (field{extra}, "
+              f"{info['reproductions']} reproductions){roll} → {info['output']}")
     return 0
 
 
@@ -346,7 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "says how many), 2 on bad input (nothing runs).")
     p.add_argument("-l", "--learner", action="append", help="learner name (repeatable; default: every installed learner)")
     p.add_argument("-d", "--dataset", action="append", help="dataset, group (lasa/six) or CSV/NPZ path (repeatable)")
-    p.add_argument("-s", "--seed", action="append", type=SEED, help="seed, an integer >= 0 (repeatable; default 0)")
+    p.add_argument("-s", "--seed", action="append", type=SEED,
+                   help="seed, an integer >= 0 (repeatable; default 0, 1, 2 unless the run file names seeds)")
     p.add_argument("-p", "--param", action="append", help="hyperparameter override LEARNER.NAME=VALUE (JSON value)")
     p.add_argument("-g", "--grid", action="append", help="grid axis LEARNER.NAME=V1,V2,... (every combination runs)")
     p.add_argument("-c", "--config", help="TOML run file naming learners, grids, datasets and seeds")
@@ -358,6 +399,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpus-per-job", type=POSITIVE, default=1.0, help="CPUs each Ray task declares (default 1)")
     p.add_argument("--memory-per-job", type=POSITIVE, default=None, help="GiB of memory each Ray task declares")
     p.add_argument("--timeout", type=POSITIVE, default=1800.0, help="seconds per job before it is killed (default 1800)")
+    p.add_argument("--protocol", choices=["v2", "lodo"], default=None,
+                   help="v2 (default): fit on every demo and score each; lodo: leave one demo out, one job per demo "
+                        "fitted on the others and scored on it (docs/protocol.md); overrides the run file's")
     p.add_argument("--retry-failed", action="store_true", help="rerun jobs whose stored row failed")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout instead of its line")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress (bar on a terminal, a line every 30 s otherwise)")
@@ -366,6 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("leaderboard", help="tables from the results store")
     p.add_argument("--results", default="results", help="results folder to read (default: results)")
     p.add_argument("-d", "--dataset", action="append", help="only these datasets or groups")
+    p.add_argument("--protocol", choices=["v2", "lodo"], default=None,
+                   help="only rows of this protocol (needed when a store holds both: they never share a table)")
     p.add_argument("--format", default="md", choices=["md", "csv", "html"], help="table format (default md)")
     p.add_argument("-m", "--metric", action="append",
                    help="metrics to show (repeatable; default: the UR5e task metrics on task runs, else protocol metrics)")
@@ -413,6 +459,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-j", "--jobs", type=COUNT, default=1, help="jobs in parallel when training what is missing")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=cmd_figures)
+
+    p = sub.add_parser("report", help="one offline HTML page of the results: tables, fields, UR5e runs",
+                       description="Writes OUT/index.html (style and script inline, pictures in OUT/img/, one JSON file "
+                                   "per job in OUT/jobs/); a rebuild into the same folder redraws only what changed.")
+    p.add_argument("--results", default="results", help="results folder to read (default: results)")
+    p.add_argument("-o", "--output", default="report", help="report folder to write (default: report)")
+    p.add_argument("-d", "--dataset", action="append", help="only these datasets or groups")
+    p.add_argument("--protocol", choices=["v2", "lodo"], default=None,
+                   help="only rows of this protocol (needed when a store holds both)")
+    p.add_argument("-j", "--jobs", type=COUNT, default=min(os.cpu_count() or 1, 4),
+                   help="processes drawing pictures (default: the CPU count, at most 4)")
+    p.add_argument("--no-sim", action="store_true",
+                   help="skip the UR5e TCP paths (each sim run is re-run from its model file, about 5 s a run)")
+    p.add_argument("--no-fields", action="store_true", help="skip the field pictures (tables only)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("plot", help="draw one model file: field, streamlines, level sets, demos, reproductions")
+    p.add_argument("-m", "--model", required=True, help="model file (.npz) written by `dsbench fit` or a run")
+    p.add_argument("-d", "--dataset", help="dataset whose demos and reproductions to draw (default: the one its "
+                                          "results row names, for a model in a results store)")
+    p.add_argument("-o", "--output", help="picture to write, .png, .svg or .pdf (default: MODEL's name .png, here)")
+    p.add_argument("--start", help="draw one rollout from this state, a comma list (e.g. --start -150,20)")
+    p.add_argument("--grid", type=COUNT, default=60, help="field samples per axis (default 60)")
+    p.add_argument("--dpi", type=POSITIVE, default=150, help="PNG resolution (default 150)")
+    p.add_argument("--json", action="store_true", help=json_help)
+    p.set_defaults(func=cmd_plot)
 
     from dsbench.plugins import get_plugin_manager, plugin_infos
 

@@ -353,7 +353,7 @@ def context_lines(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
 
 def render(df: pd.DataFrame, fmt_name: str = "md", metrics=None, detail_metric: str | None = None,
            header_lines: list[str] | None = None) -> str:
-    """The leaderboard as md, csv or html; metrics and the per-dataset metric default to what
+    """The leaderboard as md or csv; metrics and the per-dataset metric default to what
     the store holds (the task metrics for UR5e task runs, protocol metrics otherwise)."""
     metrics = metrics or default_metrics(df)
     detail_metric = detail_metric or default_detail(df)
@@ -384,19 +384,9 @@ def render(df: pd.DataFrame, fmt_name: str = "md", metrics=None, detail_metric: 
     detail_header = ["dataset", *detail.columns]
     detail_rows = [[ds, *[f"{fmt(c[0])} ± {fmt(c[1])}" if isinstance(c, tuple) else "–" for c in row]]
                    for ds, row in detail.iterrows()]
-    if fmt_name == "html":
-        def html(header, rows):
-            th = "".join(f"<th>{h}</th>" for h in header)
-            trs = "".join("<tr>" + "".join(f"<td>{c.replace('**', '')}</td>" for c in r) + "</tr>" for r in rows)
-            return f"<table><thead><tr>{th}</tr></thead><tbody>{trs}</tbody></table>"
-
-        pre = "".join(f"<p>{line}</p>" for line in [*(header_lines or []), *(c.replace("**", "") for c in context)])
-        post = f"<p>{paired_line(test).replace('**', '')}</p>" if test else ""
-        return (f"<!doctype html><meta charset='utf-8'><title>dsbench leaderboard</title>{pre}"
-                f"<h2>Summary</h2>{html(main_header, body)}{post}"
-                f"<h2>{detail_metric} per dataset</h2>{html(detail_header, detail_rows)}\n")
     if fmt_name != "md":
-        raise DsbenchError(f"unknown leaderboard format {fmt_name!r} (use md, csv or html)")
+        # html is the report's tables page (dsbench.report.page.tables_page; cli imports it: no import cycle)
+        raise DsbenchError(f"unknown leaderboard format {fmt_name!r} (use md or csv)")
     parts = ["# dsbench leaderboard", ""]
     parts += [*(header_lines or []), ""] if header_lines else []
     parts += [line for c in context for line in (c, "")]

@@ -47,8 +47,11 @@ def test_per_dataset_and_formats(results):
     assert "2.00 ± 0.000 (2)" in md
     csv = render(results, "csv", metrics=("dtw",))
     assert csv.splitlines()[0].startswith("entry,jobs,failed,seeds,dtw,dtw_std")
-    html = render(results, "html", metrics=("dtw",))
-    assert html.startswith("<!doctype html>") and "<td>b</td>" in html
+    from dsbench.report.page import tables_page  # what `dsbench leaderboard --format html` prints
+
+    html = tables_page(results, metrics=("dtw",), header_lines=["Made by `dsbench x`."])
+    assert html.lower().startswith("<!doctype html>") and ">b<" in html and "<script" in html
+    assert "**" not in html and "`" not in html  # markdown is rendered, not shown
 
 
 def test_a_newer_row_supersedes_the_old_one(results):
