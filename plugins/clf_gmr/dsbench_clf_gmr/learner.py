@@ -30,12 +30,11 @@ Two additions to the paper, both needed for 100% convergence under Euler integra
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from dsbench.learner import Learner
 from dsbench_clf_gmr.gmr import features, fit_gmm, gmr_tables
+from dsbench_clf_gmr.kernel import SCALARS, predict_one
 from dsbench_clf_gmr.wsaqf import fit_wsaqf, wsaqf_tables
 
 W_BAR = 1e-4  # the paper's bonus weight on ψ < 0
@@ -144,6 +143,16 @@ class CLFGMR(Learner):
         self._goal_rate = -self.goal_rate_
         self._bump = 1.0 / self.goal_radius ** 2
         self._decay2 = 2.0 * self.decay_rate_
+        scalars = dict(inv_s=inv_s, bump=self._bump, goal_rate=self._goal_rate, rho_s=self._rho_s,
+                       kappa0=self.kappa0, decay2=self._decay2, min_cos=self.min_cos,
+                       restore_speed=float(bool(self.restore_speed)), K=K)
+        self._c = np.array([scalars[k] for k in SCALARS], dtype=float)  # the single-state kernel's scalars
+
+    def set_params(self, **params) -> "CLFGMR":
+        super().set_params(**params)
+        if getattr(self, "_Z", None) is not None:  # the kernel's scalars hold rho0, kappa0, min_cos, ...
+            self._build()
+        return self
 
     # -- query ----------------------------------------------------------------------------------
     def _fields(self, x: np.ndarray):
@@ -189,51 +198,10 @@ class CLFGMR(Learner):
             u = alpha[:, None] * fc - fhat
         return u
 
-    def _predict_one(self, x: np.ndarray) -> np.ndarray:
-        """predict for one state: the same formulas as _fields and _correction, with the
-        d-vector algebra in Python floats, which beats a dozen numpy calls on 2 or 3 numbers."""
-        d, K, L = self.dim_, self._K, self._L
-        dd = d * d
-        xs = x[0] * self._inv_s
-        phi = np.empty(dd + d + 1)
-        phi[:dd] = np.multiply.outer(xs, xs).ravel()
-        phi[dd:-1] = xs
-        phi[-1] = 1.0
-        z = phi @ self._Z
-        logit = z[:K]
-        h = np.exp(logit - logit.max())
-        h /= h.sum()
-        a = np.concatenate((h, np.maximum(z[K : K + L], 0.0)))
-        out = (np.multiply.outer(a, phi[dd:]).ravel() @ self._M).tolist()
-        r2 = float(z[-1])
-        w = math.exp(-self._bump * r2)
-        rate = self._goal_rate
-        f = [g + w * (rate * xi - g) for g, xi in zip(out[:d], x[0].tolist())]
-        grad = out[d:]
-        vdot = sum(gi * fi for gi, fi in zip(grad, f))
-        n2 = sum(gi * gi for gi in grad)
-        rho = -self._rho_s * math.expm1(-self.kappa0 * r2) * math.sqrt(n2)
-        gp = z[K : K + L]
-        V = float(z[K + L]) + sum(g * g for g in gp.tolist() if g > 0.0)
-        rho = max(rho, self._decay2 * V)
-        if self.min_cos > 0:
-            rho = max(rho, self.min_cos * math.sqrt(n2) * math.sqrt(sum(fi * fi for fi in f)))
-        lam = vdot + rho
-        if lam > 0.0 and n2 > 0.0:
-            lam /= n2
-            fc = [fi - lam * gi for fi, gi in zip(f, grad)]
-            if self.restore_speed:
-                nf = math.sqrt(sum(fi * fi for fi in f))
-                nc = math.sqrt(sum(ci * ci for ci in fc))
-                if nc > 0.0 and nf > nc:
-                    fc = [ci * (nf / nc) for ci in fc]
-            f = fc
-        return np.array([f])
-
     def predict(self, x):
         x = self.check_input(x)
-        if len(x) == 1:
-            return self._predict_one(x)
+        if len(x) == 1:  # the control loop's call: one compiled kernel on the tables of _build
+            return predict_one(x, self._Z, self._M, self._c)
         fhat, grad, z, gp, r2 = self._fields(x)
         return fhat + self._correction(fhat, grad, r2, self._V(z, gp))
 
