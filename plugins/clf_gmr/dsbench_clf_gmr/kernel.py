@@ -25,7 +25,7 @@ import numpy as np
 SCALARS = ("inv_s", "bump", "goal_rate", "rho_s", "kappa0", "decay2", "min_cos", "restore_speed", "K")
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")  # IEEE division, as numpy: a NaN state gives NaN, never an exception
 def predict_one(x, Z, M, c):
     """predict at the single state x (1, d), in data units; returns (1, d)."""
     d = x.shape[1]

@@ -1,10 +1,12 @@
-"""Exact GP regression of the demo velocities: one independent output per dimension.
+"""GP regression of the demo velocities: one independent output per dimension.
 
 The hyperparameters (RBF-ARD lengthscales, output scale, noise; one set per output) maximise the
 exact marginal likelihood in gpytorch. The goal enters as a noise-free zero-velocity training
 point, in the likelihood too (:class:`_GoalNoiseFree`). Once the hyperparameters are known, the
-solve α = (K + Σ)⁻¹ y is done once in float64 and :class:`PosteriorMean` answers queries in numpy:
-one kernel vector per output and a dot product, no torch at query time.
+solve α = (K + Σ)⁻¹ y is done once in float64 (:func:`solve`), and :func:`sparse_mean` puts the
+same posterior mean on a greedy subset of the training inputs, as close to it as asked.
+:class:`PosteriorMean` answers queries in numpy: one kernel vector per output and a dot product,
+no torch at query time.
 """
 
 from __future__ import annotations
@@ -13,7 +15,8 @@ import warnings
 
 import numpy as np
 import torch
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg import cho_factor, cho_solve, solve_triangular
+from scipy.spatial.distance import cdist
 
 import gpytorch
 from gpytorch.likelihoods.noise_models import HomoskedasticNoise
@@ -96,8 +99,7 @@ def fit_hyperparameters(x: np.ndarray, y: np.ndarray, noisy: np.ndarray, *, iter
 
 
 def rbf(xa: np.ndarray, xb: np.ndarray, lengthscale: np.ndarray, outputscale: float) -> np.ndarray:
-    diff = (xa[:, None, :] - xb[None, :, :]) / lengthscale
-    return outputscale * np.exp(-0.5 * np.einsum("ijk,ijk->ij", diff, diff))
+    return outputscale * np.exp(-0.5 * cdist(xa / lengthscale, xb / lengthscale, "sqeuclidean"))
 
 
 def solve(x: np.ndarray, y: np.ndarray, noisy: np.ndarray, hyper: dict[str, np.ndarray]) -> np.ndarray:
@@ -110,35 +112,103 @@ def solve(x: np.ndarray, y: np.ndarray, noisy: np.ndarray, hyper: dict[str, np.n
     return alpha
 
 
-class PosteriorMean:
-    """m_j(x) = Σ_k s_j exp(−½‖(x − X_k)/ℓ_j‖²) α_jk for all outputs j at once.
+def _noise(noisy: np.ndarray, hyper: dict[str, np.ndarray], j: int) -> np.ndarray:
+    return hyper["noise"][j] * noisy + _JITTER
 
-    The exponent is expanded as x·(X_k/ℓ_j²) − ½‖x/ℓ_j‖² + c_jk so a query is one (d × Dn)
-    product, one exp and one weighted sum; c_jk = −½‖X_k/ℓ_j‖² + log s_j is precomputed.
+
+def sparse_mean(x: np.ndarray, y: np.ndarray, noisy: np.ndarray, hyper: dict[str, np.ndarray], check: np.ndarray,
+                exact: np.ndarray, *, tol: float, step: int = 10) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per output j, inducing points Z_j ⊂ x (indices) and weights w_j with m_j(q) = k_j(q, Z_j) w_j.
+
+    Z_j is a prefix of the greedy pivoted-Cholesky order of K_j: the goal (the last row of x)
+    first, then each time the training input whose prior variance the points chosen so far leave
+    most unexplained, diag(K − K_xZ K_ZZ⁻¹ K_Zx). w_j is the subset-of-regressors (DTC, and
+    Titsias' variational) posterior mean from all the training points and their noise: the GP
+    restricted to the span of k_j(·, Z_j), fitted to every y. The prefix grows by ``step`` points
+    until max |m_j − exact_j| ≤ tol on the ``check`` states (``exact``: the exact posterior mean
+    there), or until the residual variance is at rounding level (then it is the exact GP).
+
+    In the factor's coordinates Φ = K_xZ L⁻ᵀ (K_ZZ = L Lᵀ, both read off the pivoted Cholesky)
+    this is Bayesian linear regression with prior N(0, I): v = (ΦᵀΛ⁻¹Φ + I)⁻¹ΦᵀΛ⁻¹y, w = L⁻ᵀv.
+    The Gram matrix ΦᵀΛ⁻¹Φ grows by one row per point, so the search costs one O(n m²) pass.
+    """
+    n = len(x)
+    out = []
+    for j in range(y.shape[1]):
+        ell, s = hyper["lengthscale"][j], hyper["outputscale"][j]
+        K = rbf(x, x, ell, s)
+        inv_sd = 1.0 / np.sqrt(_noise(noisy, hyper, j))
+        ys = y[:, j] * inv_sd
+        diag = np.full(n, s)  # the residual prior variance at every training input
+        F = np.zeros((n, n))  # row k: column k of the pivoted Cholesky factor of K
+        Fs = np.zeros((n, n))  # ... times Λ^{-1/2}: row k is column k of Λ^{-1/2}Φ
+        A = np.zeros((n, n))  # ΦᵀΛ⁻¹Φ + I, leading block
+        b = np.zeros(n)  # ΦᵀΛ⁻¹y
+        kc = np.empty((len(check), n))  # column k: the check states against the k-th point chosen
+        piv = np.empty(n, dtype=int)
+        i, cols = n - 1, 0
+        for k in range(n):
+            piv[k] = i
+            F[k] = (K[i] - F[:k, i] @ F[:k]) / np.sqrt(diag[i])
+            Fs[k] = F[k] * inv_sd
+            A[k, : k + 1] = A[: k + 1, k] = Fs[: k + 1] @ Fs[k]
+            A[k, k] += 1.0
+            b[k] = Fs[k] @ ys
+            diag -= F[k] ** 2
+            diag[i] = 0.0
+            np.maximum(diag, 0.0, out=diag)
+            done = k + 1 == n or diag.max() <= 1e-12 * s
+            if done or (k + 1) % step == 0:
+                m = k + 1
+                v = cho_solve(cho_factor(A[:m, :m], lower=True), b[:m])
+                w = solve_triangular(F[:m, piv[:m]].T, v, trans="T", lower=True)  # L = F[:, Z]ᵀ
+                kc[:, cols:m] = rbf(check, x[piv[cols:m]], ell, s)
+                cols = m
+                if done or np.max(np.abs(kc[:, :m] @ w - exact[:, j])) <= tol:
+                    out.append((piv[:m].copy(), w))
+                    break
+            i = int(np.argmax(diag))
+    return out
+
+
+class PosteriorMean:
+    """m_j(x) = s_j Σ_{k ∈ S_j} exp(−½‖(x − X_k)/ℓ_j‖²) α_k for all outputs j.
+
+    ``x`` (N, d) holds the kernel points of every output, those of output j in the j-th block of
+    ``sizes`` (N = Σ sizes), ``alpha`` (N,) their weights; an exact GP passes ``alpha`` as (D, n)
+    and one shared ``x`` (n, d). The points are stored divided by their output's lengthscales, so
+    a query is, per output, one scaled squared distance (scipy's cdist: the differences
+    themselves, no cancellation of expanded squares), one exp and one dot product.
     """
 
-    _CHUNK = 4_000_000  # elements of the (m, D, n) exponent per block: ~32 MB
+    _CHUNK = 4_000_000  # elements of the (m, N) kernel block per step: ~32 MB
 
-    def __init__(self, x: np.ndarray, alpha: np.ndarray, lengthscale: np.ndarray, outputscale: np.ndarray):
-        D, n = alpha.shape
-        inv2 = 1.0 / lengthscale ** 2  # (D, d)
-        self.proj = np.ascontiguousarray((x[None, :, :] * inv2[:, None, :]).reshape(D * n, -1).T)  # (d, Dn)
-        self.const = (-0.5 * np.einsum("jnk,nk->jn", x[None, :, :] * inv2[:, None, :], x)
-                      + np.log(outputscale)[:, None])  # (D, n)
-        self.half_inv2 = 0.5 * inv2.T  # (d, D)
-        self.alpha = alpha
-        self.D, self.n = D, n
+    def __init__(self, x: np.ndarray, alpha: np.ndarray, lengthscale: np.ndarray, outputscale: np.ndarray,
+                 sizes: np.ndarray | None = None):
+        D = len(outputscale)
+        if alpha.ndim == 2:  # exact GP: every output on the same points
+            sizes = np.full(D, len(x))
+            x, alpha = np.tile(x, (D, 1)), alpha.ravel()
+        self.sizes = np.asarray(sizes, dtype=int)
+        self.owner = np.repeat(np.arange(D), self.sizes)
+        self.inv_l = np.ascontiguousarray(1.0 / lengthscale)  # (D, d)
+        self.points = np.ascontiguousarray(x * self.inv_l[self.owner])  # (N, d): X_k / ℓ_j
+        self.alpha = np.ascontiguousarray(alpha, dtype=float)
+        self.outputscale = np.asarray(outputscale, dtype=float)
+        ends = np.cumsum(self.sizes)
+        self.blocks = [slice(a, b) for a, b in zip(np.r_[0, ends[:-1]], ends)]
+        self.D, self.n = D, len(x)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         m = len(x)
-        step = max(1, self._CHUNK // (self.D * self.n))
+        step = max(1, self._CHUNK // self.n)
         if m <= step:
             return self._block(x)
         return np.concatenate([self._block(x[i : i + step]) for i in range(0, m, step)])
 
     def _block(self, x: np.ndarray) -> np.ndarray:
-        e = (x @ self.proj).reshape(len(x), self.D, self.n)
-        e += self.const
-        e -= ((x * x) @ self.half_inv2)[:, :, None]
-        np.exp(e, out=e)
-        return np.einsum("mjn,jn->mj", e, self.alpha)
+        out = np.empty((len(x), self.D))
+        for j, sl in enumerate(self.blocks):
+            k = np.exp(-0.5 * cdist(x * self.inv_l[j], self.points[sl], "sqeuclidean"))
+            out[:, j] = self.outputscale[j] * (k @ self.alpha[sl])
+        return out

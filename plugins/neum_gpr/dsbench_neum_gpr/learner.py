@@ -1,6 +1,8 @@
 """The ``neum_gpr`` learner: ẋ = f̂(x) + u(x), a GP nominal DS made stable by a NEUM energy.
 
-* f̂: exact GP regression of the (subsampled) demo velocities, see :mod:`dsbench_neum_gpr.gp`;
+* f̂: GP regression of the (subsampled) demo velocities, its hyperparameters from the exact
+  marginal likelihood, its posterior mean evaluated on a greedy subset of the training inputs
+  (subset of regressors, within ``gp_tol`` of the exact mean), see :mod:`dsbench_neum_gpr.gp`;
 * V: the neural energy function with a unique minimum, see :mod:`dsbench_neum_gpr.neum`;
 * u: the minimum-norm correction with ∇Vᵀ(f̂ + u) ≤ −ρ(x), ρ(x) = γ‖∇V(x)‖, in closed form for
   the single constraint: u = −max(0, ∇Vᵀf̂ + ρ) ∇V / ‖∇V‖².
@@ -8,7 +10,11 @@
 So V̇ ≤ −γ‖∇V‖ < 0 away from the goal: wherever the GP's velocity does not already descend V at
 rate γ along −∇V/‖∇V‖, the correction supplies that speed. γ is a speed (``gamma`` times the
 fastest demo speed), which keeps the flow moving near the goal and far from the demos, where the
-zero-mean GP's velocity fades to 0.
+zero-mean GP's velocity fades to 0. The certificate does not depend on f̂: any nominal field,
+exact or sparse, is corrected to it.
+
+A single state (the control loop's call) goes through one numba kernel
+(:mod:`dsbench_neum_gpr.kernel`) on tables packed at fit and at load.
 """
 
 from __future__ import annotations
@@ -17,8 +23,13 @@ import numpy as np
 
 from dsbench.learner import Learner
 
-from dsbench_neum_gpr.gp import PosteriorMean, fit_hyperparameters, solve
+from dsbench_neum_gpr.gp import PosteriorMean, fit_hyperparameters, solve, sparse_mean
+from dsbench_neum_gpr.kernel import pack_scalars, predict_one
 from dsbench_neum_gpr.neum import Energy, fit_energy
+
+
+#: states of the random-start box on which the sparse GP mean must match the exact one (with the training inputs)
+N_CHECK_BOX = 1000
 
 
 class NeumGPR(Learner):
@@ -27,6 +38,8 @@ class NeumGPR(Learner):
     param_docs = {  # symbols: dsbench_neum_gpr.neum and .gp
         "max_points": "demo points the GP and the energy are fitted on (evenly subsampled)",
         "gp_iters": "optimiser steps of the GP's marginal likelihood",
+        "gp_tol": "largest deviation of the sparse GP mean from the exact one (training inputs and "
+                  "the random-start box), per RMS demo speed (0: the exact GP on every point)",
         "hidden": "tanh units of the energy function V",
         "beta": "β, sharpness of the tanh(β cos∠(∇V, ẋ)) loss",
         "l2": "λ, L2 weight on the energy's parameters",
@@ -44,6 +57,7 @@ class NeumGPR(Learner):
         *,
         max_points: int = 1000,
         gp_iters: int = 50,
+        gp_tol: float = 1e-3,
         hidden: int = 10,
         beta: float = 10.0,
         l2: float = 1e-6,
@@ -57,6 +71,7 @@ class NeumGPR(Learner):
     ):
         self.max_points = max_points
         self.gp_iters = gp_iters
+        self.gp_tol = gp_tol
         self.hidden = hidden
         self.beta = beta
         self.l2 = l2
@@ -75,6 +90,8 @@ class NeumGPR(Learner):
         # both keep the certificate strict: α > 0 keeps ∇V ≠ 0 where every tanh saturates
         if not (self.alpha > 0 and self.gamma > 0):
             raise ValueError(f"alpha and gamma must be positive, got alpha={self.alpha}, gamma={self.gamma}")
+        if not self.gp_tol >= 0:
+            raise ValueError(f"gp_tol must be >= 0 (0: the exact GP), got {self.gp_tol}")
         if self.max_points < len(demos) * 2 + 1:
             raise ValueError(f"max_points={self.max_points} leaves fewer than 2 points per demo for {len(demos)} demos")
         x, xd = _subsample(demos, self.max_points - 1)
@@ -83,11 +100,18 @@ class NeumGPR(Learner):
         speeds = np.linalg.norm(np.concatenate([dm.xd for dm in demos]), axis=1)
         vscale = float(np.sqrt(np.mean(speeds ** 2)))
 
-        gx = np.vstack([x, np.zeros((1, d))]) / radius  # the goal: a noise-free zero-velocity point
-        gy = np.vstack([xd, np.zeros((1, d))]) / vscale
-        noisy = np.r_[np.ones(len(x)), 0.0]
+        gx, gy, noisy = gp_training_set(demos, self.max_points, radius, vscale)
         hyper = fit_hyperparameters(gx, gy, noisy, iters=self.gp_iters, lengthscale=0.2)
         alpha_gp = solve(gx, gy, noisy, hyper)
+        if self.gp_tol > 0:  # the same posterior mean on far fewer kernel points (gp.sparse_mean)
+            check = np.vstack([gx, _box(demos, N_CHECK_BOX) / radius])
+            exact = PosteriorMean(gx, alpha_gp, hyper["lengthscale"], hyper["outputscale"])(check)
+            blocks = sparse_mean(gx, gy, noisy, hyper, check, exact, tol=self.gp_tol)
+            points = np.concatenate([gx[z] for z, _ in blocks])
+            weights = np.concatenate([w for _, w in blocks])
+            sizes = np.array([len(z) for z, _ in blocks])
+        else:
+            points, weights, sizes = np.tile(gx, (d, 1)), alpha_gp.ravel(), np.full(d, len(gx))
 
         # s as in the authors' code: z is O(1) at half the demos' radius; S does the same for α‖x‖²
         half = radius / 2
@@ -95,8 +119,10 @@ class NeumGPR(Learner):
                             delta=self.delta, s=half ** (1 + self.eps), S=half, iters=self.neum_iters,
                             restarts=self.restarts, seed=self.seed)
 
-        self.X_ = gx
-        self.gp_alpha_ = alpha_gp
+        self.X_ = points  # the kernel points of output j: block j of gp_sizes_
+        self.gp_alpha_ = weights
+        self.gp_sizes_ = sizes
+        self.n_train_ = len(gx)
         self.lengthscale_ = hyper["lengthscale"]
         self.outputscale_ = hyper["outputscale"]
         self.noise_ = hyper["noise"]
@@ -111,12 +137,18 @@ class NeumGPR(Learner):
 
     def _prepare(self) -> None:
         """Query-time structures from the learned state only, so fit and load predict identically."""
-        self._mean = PosteriorMean(self.X_, self.gp_alpha_, self.lengthscale_, self.outputscale_)
+        self._mean = mean = PosteriorMean(self.X_, self.gp_alpha_, self.lengthscale_, self.outputscale_,
+                                          self.gp_sizes_)
         half = self.radius_ / 2
-        self._energy = Energy(self.A_, self.b_, self.w_, eps=self.eps, alpha=self.alpha,
-                              s=half ** (1 + self.eps), S=half)
+        self._energy = en = Energy(self.A_, self.b_, self.w_, eps=self.eps, alpha=self.alpha,
+                                   s=half ** (1 + self.eps), S=half)
         self._out_scale = self.vscale_
         self._in_scale = 1.0 / self.radius_
+        # the single-state kernel's tables (dsbench_neum_gpr.kernel)
+        self._G = np.ascontiguousarray(np.vstack([mean.points.T, mean.alpha]))
+        self._E = np.ascontiguousarray(np.column_stack([en.A0, en.Ax, self.b_, self.w_]))
+        self._c = pack_scalars(self._in_scale, self._out_scale, self.rho_speed_, self.eps, en.quad,
+                               self.gp_sizes_, mean.outputscale, mean.inv_l)
 
     # -- the DS -----------------------------------------------------------------------------
     def nominal(self, x) -> np.ndarray:
@@ -138,6 +170,8 @@ class NeumGPR(Learner):
 
     def predict(self, x) -> np.ndarray:
         x = self.check_input(x)
+        if len(x) == 1:  # the control loop's call: one compiled kernel on the tables of _prepare
+            return predict_one(x, self._G, self._E, self._c)
         fhat = self._mean(x * self._in_scale) * self._out_scale
         out = fhat + self._correction(x, fhat)
         out[~np.any(x != 0, axis=1)] = 0.0  # the goal is an equilibrium exactly
@@ -155,7 +189,8 @@ class NeumGPR(Learner):
     # -- model files ------------------------------------------------------------------------
     def state_dict(self):
         return {
-            "X": self.X_, "gp_alpha": self.gp_alpha_, "lengthscale": self.lengthscale_,
+            "X": self.X_, "gp_alpha": self.gp_alpha_, "gp_sizes": self.gp_sizes_, "n_train": np.array(self.n_train_),
+            "lengthscale": self.lengthscale_,
             "outputscale": self.outputscale_, "noise": self.noise_,
             "A": self.A_, "b": self.b_, "w": self.w_,
             "scales": np.array([self.radius_, self.vscale_, self.rho_speed_, self.energy_loss_]),
@@ -164,6 +199,12 @@ class NeumGPR(Learner):
     def load_state_dict(self, state):
         self.X_ = np.asarray(state["X"], dtype=float)
         self.gp_alpha_ = np.asarray(state["gp_alpha"], dtype=float)
+        if self.gp_alpha_.ndim == 2:  # a 0.1 model file: the exact GP, every output on the same points
+            D, n = self.gp_alpha_.shape
+            self.X_, self.gp_alpha_ = np.tile(self.X_, (D, 1)), self.gp_alpha_.ravel()
+            state = {**state, "gp_sizes": np.full(D, n), "n_train": np.array(n)}
+        self.gp_sizes_ = np.asarray(state["gp_sizes"], dtype=int)
+        self.n_train_ = int(state["n_train"])
         self.lengthscale_ = np.asarray(state["lengthscale"], dtype=float)
         self.outputscale_ = np.asarray(state["outputscale"], dtype=float)
         self.noise_ = np.asarray(state["noise"], dtype=float)
@@ -172,6 +213,24 @@ class NeumGPR(Learner):
         self.w_ = np.asarray(state["w"], dtype=float)
         self.radius_, self.vscale_, self.rho_speed_, self.energy_loss_ = (float(v) for v in state["scales"])
         self._prepare()
+
+
+def gp_training_set(demos, max_points: int, radius: float, vscale: float):
+    """The GP's normalised training set: inputs (n, d) / radius, outputs / vscale, and which are noisy.
+
+    The demos subsampled to max_points − 1 states, then the goal as a noise-free zero-velocity point."""
+    x, xd = _subsample(demos, max_points - 1)
+    d = x.shape[1]
+    gx = np.vstack([x, np.zeros((1, d))]) / radius
+    gy = np.vstack([xd, np.zeros((1, d))]) / vscale
+    return gx, gy, np.r_[np.ones(len(x)), 0.0]
+
+
+def _box(demos, n: int) -> np.ndarray:
+    """n states drawn uniformly (fixed seed) from the protocol's random-start box: the demos' bounds × 1.5."""
+    lo, hi = demos.bounds
+    centre, half = (lo + hi) / 2, (hi - lo) / 2 * 1.5
+    return centre + np.random.default_rng(0).uniform(-1, 1, (n, demos.dim)) * half
 
 
 def _subsample(demos, budget: int) -> tuple[np.ndarray, np.ndarray]:

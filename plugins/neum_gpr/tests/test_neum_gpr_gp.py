@@ -6,7 +6,7 @@ import torch
 
 from dsbench.testing import toy_demos
 
-from dsbench_neum_gpr import gp
+from dsbench_neum_gpr import gp, kernel
 from dsbench_neum_gpr.learner import NeumGPR, _subsample
 
 
@@ -83,3 +83,49 @@ def test_batched_query_matches_single_and_chunks(data):
     np.testing.assert_allclose(mean(q), single, rtol=1e-9, atol=1e-10)
     direct = np.stack([gp.rbf(q, gx, hyper["lengthscale"][j], hyper["outputscale"][j]) @ alpha[j] for j in range(2)], 1)
     np.testing.assert_allclose(mean(q), direct, rtol=1e-9, atol=1e-12)
+
+
+# -- the sparse posterior mean (gp.sparse_mean) ---------------------------------------------------
+def _exact_and_sparse(data, tol, check=None):
+    gx, gy, noisy, hyper = data
+    alpha = gp.solve(gx, gy, noisy, hyper)
+    exact = gp.PosteriorMean(gx, alpha, hyper["lengthscale"], hyper["outputscale"])
+    check = gx if check is None else check
+    blocks = gp.sparse_mean(gx, gy, noisy, hyper, check, exact(check), tol=tol)
+    sparse = gp.PosteriorMean(np.concatenate([gx[z] for z, _ in blocks]), np.concatenate([w for _, w in blocks]),
+                              hyper["lengthscale"], hyper["outputscale"], [len(z) for z, _ in blocks])
+    return exact, sparse, blocks
+
+
+def test_sparse_mean_keeps_the_exact_mean_within_tol_on_fewer_points(data):
+    gx = data[0]
+    box = np.random.default_rng(2).uniform(-1.5, 1.5, (500, 2))
+    check = np.vstack([gx, box])
+    exact, sparse, blocks = _exact_and_sparse(data, 1e-3, check)
+    assert all(len(z) < len(gx) / 2 for z, _ in blocks), [len(z) for z, _ in blocks]
+    assert all(z[0] == len(gx) - 1 for z, _ in blocks)  # the goal is the first inducing point
+    assert np.max(np.abs(sparse(check) - exact(check))) <= 1e-3
+    fresh = np.random.default_rng(3).uniform(-1.5, 1.5, (2000, 2))  # states it was not checked on
+    assert np.max(np.abs(sparse(fresh) - exact(fresh))) <= 1e-2
+    assert np.max(np.abs(sparse(np.zeros((1, 2))))) < 1e-6  # the noise-free goal is still interpolated
+
+
+def test_sparse_mean_tightens_to_the_exact_gp(data):
+    gx = data[0]
+    _, loose, b_loose = _exact_and_sparse(data, 1e-2)
+    exact, tight, b_tight = _exact_and_sparse(data, 1e-7)
+    assert sum(len(z) for z, _ in b_tight) > sum(len(z) for z, _ in b_loose)
+    assert np.max(np.abs(tight(gx) - exact(gx))) <= 1e-7
+    # the selection is greedy: the tight set extends the loose one
+    for (z1, _), (z2, _) in zip(b_loose, b_tight):
+        assert np.array_equal(z2[: len(z1)], z1)
+
+
+def test_the_kernels_exp_is_numpys_to_one_ulp():
+    a = np.concatenate([-np.geomspace(1e-300, 700, 20_000), -np.random.default_rng(4).uniform(0, 60, 20_000),
+                        [0.0, -0.0, -700.0, -np.log(2) / 2, -np.log(2)]])
+    got = kernel.exp_into(a.copy(), np.empty_like(a), np.empty_like(a))
+    want = np.exp(a)
+    assert np.all(np.abs(got - want) <= np.spacing(want))
+    below = kernel.exp_into(np.array([-750.0, -1e6, -np.inf]), np.empty(3), np.empty(3))
+    assert np.all(below == np.exp(-700.0))  # clamped: a tiny normal number, never garbage bits

@@ -4,10 +4,12 @@ import numpy as np
 import pytest
 
 from dsbench import rollout
+from dsbench.learner import load_model
 from dsbench.stability import sample_box
 from dsbench.testing import check_learner, toy_demos
 
-from dsbench_neum_gpr.learner import NeumGPR
+from dsbench_neum_gpr import gp
+from dsbench_neum_gpr.learner import N_CHECK_BOX, NeumGPR, gp_training_set
 
 # small budgets keep the folder fast; the method is the same as with the defaults
 FAST = dict(max_points=240, gp_iters=30, restarts=1, neum_iters=300)
@@ -122,3 +124,63 @@ def test_bad_parameters_are_refused(demos):
         NeumGPR(gamma=0.0).fit(demos)
     with pytest.raises(ValueError, match="max_points"):
         NeumGPR(max_points=4).fit(demos)
+    with pytest.raises(ValueError, match="gp_tol"):
+        NeumGPR(gp_tol=-1.0).fit(demos)
+
+
+# -- the sparse GP mean and the compiled single-state path ------------------------------------------
+@pytest.fixture(scope="module")
+def exact_twin(model, demos):
+    """The fitted model with its GP mean on every training point (what gp_tol=0 fits), written as a
+    0.1 model file's state: one shared point set, α of shape (D, n)."""
+    gx, gy, noisy = gp_training_set(demos, model.max_points, model.radius_, model.vscale_)
+    hyper = {"lengthscale": model.lengthscale_, "outputscale": model.outputscale_, "noise": model.noise_}
+    state = {k: v for k, v in model.state_dict().items() if k not in ("gp_sizes", "n_train")}
+    twin = NeumGPR(**{**model.get_params(), "gp_tol": 0.0})
+    twin.load_state_dict({**state, "X": gx, "gp_alpha": gp.solve(gx, gy, noisy, hyper)})
+    twin.dim_ = model.dim_
+    return twin
+
+
+def _singles(model, x):
+    return np.concatenate([model.predict(x[i : i + 1]) for i in range(len(x))])
+
+
+def _states(demos):
+    return np.vstack([sample_box(demos, 2000, scale=3.0, seed=11), np.concatenate([d.x for d in demos])[::5],
+                      1e-6 * sample_box(demos, 50, seed=12), np.zeros((1, 2))])
+
+
+def test_sparse_mean_keeps_the_fit(model, exact_twin, demos):
+    assert model.n_train_ == exact_twin.n_train_ == len(exact_twin.X_) // 2
+    assert np.all(model.gp_sizes_ < model.n_train_ / 2), model.gp_sizes_
+    lo, hi = demos.bounds
+    box = (lo + hi) / 2 + np.random.default_rng(7).uniform(-1, 1, (N_CHECK_BOX, 2)) * (hi - lo) * 0.75
+    for x in (np.concatenate([d.x for d in demos]), box):
+        dev = np.abs(model.nominal(x) - exact_twin.nominal(x))
+        assert dev.max() <= 2 * model.gp_tol * model.vscale_, f"{dev.max() / model.vscale_:.3g} of the RMS speed"
+    # and the velocities of the demos are fitted as well as by the exact GP
+    x, xd = np.concatenate([d.x for d in demos]), np.concatenate([d.xd for d in demos])
+    rms = [np.sqrt(np.mean(np.sum((m.nominal(x) - xd) ** 2, axis=1))) for m in (model, exact_twin)]
+    assert rms[0] <= rms[1] + 2 * model.gp_tol * model.vscale_
+
+
+@pytest.mark.parametrize("which", ["sparse", "exact"])
+def test_single_state_kernel_equals_batch_to_rounding(which, model, exact_twin, demos):
+    m = model if which == "sparse" else exact_twin
+    x = _states(demos)
+    batch, single = m.predict(x), _singles(m, x)
+    # the sum Σ α_k k(x, X_k) cancels (|α| reaches 1e3), so rounding is judged against Σ |α_k| k(x, X_k)
+    scale = gp.PosteriorMean(m.X_, np.abs(m._mean.alpha), m.lengthscale_, m.outputscale_, m.gp_sizes_)(x * m._in_scale)
+    err = np.abs(single - batch)
+    assert np.all(err <= 1e-12 * (scale * m.vscale_ + np.abs(batch))), f"worst {np.max(err):.3g}"
+    assert np.array_equal(m.predict(np.zeros((1, 2))), np.zeros((1, 2)))  # the goal, exactly
+
+
+def test_kernel_tables_come_back_with_a_model_file(model, exact_twin, demos, tmp_path):
+    x = _states(demos)[::7]
+    for m in (model, exact_twin):
+        loaded = load_model(m.save(tmp_path / "m.npz"))
+        assert np.array_equal(loaded.gp_sizes_, m.gp_sizes_)
+        assert np.array_equal(_singles(loaded, x), _singles(m, x))
+        assert np.array_equal(loaded.predict(x), m.predict(x))
