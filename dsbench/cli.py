@@ -55,19 +55,11 @@ COUNT = _bounded(int, 1, strict=False)
 POSITIVE = _bounded(float, 0, strict=True)
 
 
-def _finite(obj):
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj
-
-
 def dump_json(obj) -> str:
-    """JSON text for ``--json``: NaN and ±inf become null (bare NaN is not JSON; most readers refuse it)."""
-    return json.dumps(_finite(obj), indent=2, allow_nan=False)
+    """JSON text for ``--json``: NaN and ±inf become null (``dsbench.files.json_text``)."""
+    from dsbench.files import json_text
+
+    return json_text(obj)
 
 
 def writable_store(path):

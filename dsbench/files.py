@@ -4,6 +4,8 @@ the CSV reader that keeps each row's line number for messages."""
 from __future__ import annotations
 
 import io
+import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -62,3 +64,21 @@ def read_csv(path) -> "pd.DataFrame":
     lines = [n for n, line in enumerate(text.splitlines(), 1) if line.strip()][1:]  # after the header
     df.index = lines if len(lines) == len(df) else np.arange(len(df)) + 2  # (quoted line breaks: approximate)
     return df
+
+
+def json_text(obj, default=None) -> str:
+    """JSON text with NaN and ±inf as null (bare NaN is not JSON; most readers refuse it) and numpy
+    scalars as Python numbers; ``default`` as in ``json.dumps`` for anything else."""
+
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        if isinstance(v, np.generic):
+            return clean(v.item())
+        return v
+
+    return json.dumps(clean(obj), indent=2, allow_nan=False, default=default)

@@ -8,7 +8,6 @@ Every sortable cell carries its sort key in ``data-v`` (a number, or text); a ce
 from __future__ import annotations
 
 import html
-import json
 import math
 import re
 
@@ -16,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from dsbench import leaderboard
+from dsbench.files import json_text
 from dsbench.leaderboard import evaluator_of, fmt
 
 
@@ -245,16 +245,5 @@ def failures_table(rows: list[dict]) -> str:
 
 
 def as_json(obj) -> str:
-    """JSON for the job files: NaN and ±inf become null."""
-    def clean(v):
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        if isinstance(v, np.generic):
-            return clean(v.item())
-        return v
-
-    return json.dumps(clean(obj), indent=2, allow_nan=False, default=str)
+    """JSON for the job files: NaN and ±inf become null, anything else unknown its str."""
+    return json_text(obj, default=str)
