@@ -19,8 +19,9 @@ protective or emergency stop, or a backend error, 130 / 143 interrupted by SIGIN
 from __future__ import annotations
 
 import math
-import threading
 import signal
+import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,7 +31,9 @@ from dsbench.control.loop import ControlLoop, Limits
 from dsbench.control.target import FilterConfig
 from dsbench.errors import DsbenchError
 from dsbench.robot import rotations
+from dsbench.robot.base import SafetyStatus
 from dsbench_ur_rtde.envelope import Envelope, EventSink, GuardedRobot, TargetHealth, preflight
+from dsbench_ur_rtde.robot import RTDEError
 from dsbench_ur_rtde.runlog import RunLog
 from dsbench_ur_rtde.targets import GuardedTarget
 
@@ -147,6 +150,7 @@ def run_session(robot, policy, source, env: Envelope, *, duration: float, log_pa
     events.listeners.append(log.on_event)
     guarded.on_sent = log.on_sent
     report = Report(log_path=Path(log_path) if log_path is not None else None)
+    error = None
     with exit_signals() as signals:
         try:
             pose = preflight(guarded, env)
@@ -174,11 +178,12 @@ def run_session(robot, policy, source, env: Envelope, *, duration: float, log_pa
         except DsbenchError:  # a refusal: nothing was commanded
             raise
         except Exception as exc:  # the backend or the policy raised mid-run
-            events(float("nan"), "error", f"{type(exc).__name__}: {exc}")
-            outcome = f"error: {type(exc).__name__}: {exc}"
+            error = exc
         finally:
             signals.fired = signals.fired or 0  # from here on a signal cannot cut the stop short
             _safe_stop(guarded)
+            if error is not None:
+                outcome = _record_error(guarded, events, error)
             if report.log_path is not None and len(log):
                 log.write_csv(report.log_path)
     report.outcome = outcome
@@ -249,6 +254,30 @@ def _while_keeping_period(guarded, work):
     if "error" in out:
         raise out["error"]
     return out["value"]
+
+
+def _record_error(guarded, events, error: Exception, settle: float = 0.25) -> str:
+    """Log a mid-run exception, after the stop, with its cause where the robot shows one. A refused
+    command is often the first sign of a protective or emergency stop: the controller ends the
+    control script at once, while the state stream reports the new safety mode a packet or more later
+    (on a loaded machine, later still). So wait up to ``settle`` s of wall time for it; the arm has
+    been told to stop already, and a running script would not have refused."""
+    status = _safety_status(guarded)
+    deadline = time.monotonic() + settle
+    while status is SafetyStatus.NORMAL and isinstance(error, RTDEError) and time.monotonic() < deadline:
+        time.sleep(0.002)
+        status = _safety_status(guarded)
+    if status not in (None, SafetyStatus.NORMAL):
+        events(float("nan"), "safety_mode", f"the robot reports {status.value}")
+    events(float("nan"), "error", f"{type(error).__name__}: {error}")
+    return f"error: {type(error).__name__}: {error}"
+
+
+def _safety_status(guarded):
+    try:
+        return guarded.safety_status()
+    except Exception:  # the connection is gone too: the exception is all there is to say
+        return None
 
 
 def _safe_stop(guarded) -> None:
