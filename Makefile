@@ -26,8 +26,10 @@ leaderboard: env
 	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/six -o leaderboards/lasa.md && \
 	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/six --format csv -o leaderboards/lasa.csv && exit $$status
 
+# every core for the tests, then the real-time ones (the ur_rtde emulator's) alone on a quiet machine
 test: env
-	$(BIN)/python -m pytest -q tests $(addsuffix tests,$(PLUGINS))
+	status=0; $(BIN)/python -m pytest -q -n $(JOBS) -m "not realtime" tests $(addsuffix tests,$(PLUGINS)) || status=$$?; \
+	$(BIN)/python -m pytest -q -m realtime tests $(addsuffix tests,$(PLUGINS)) || status=$$?; exit $$status
 
 # the report's browser test (tests/test_report_browser.py) drives the system's headless Chromium through
 # Playwright's Python package (the test extra); `playwright install` would download a browser and fails offline

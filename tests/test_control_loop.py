@@ -201,3 +201,19 @@ def test_kinematic_guard_lets_a_run_that_starts_near_a_singularity_sink_only_a_l
     start.qd[0] = -0.06  # heading to 0.02: stopped
     with pytest.raises(SafetyStop, match="singularity"):
         guard(start, np.zeros(6))
+
+
+def test_a_robot_clock_that_lags_the_loop_does_not_overrun_the_record():
+    """The record is sized by duration / period, but a real controller's clock (its state's timestamp)
+    can fall behind the loop on a loaded machine: every cycle must still be recorded, none crash it."""
+
+    class LaggingClock(KinematicArm):
+        def time(self):  # the controller's timestamp advances every other cycle only
+            return (self.k // 2) * self.period
+
+    target = Moving()
+    arm = LaggingClock(start_near(target.pose(0)))
+    with arm:
+        trace = ControlLoop(arm, PosePolicy(LinearPolicy(-2.0 * np.eye(6))), target).run(0.5)
+    assert trace.outcome == "time_limit" and len(trace) == 2 * 250 + 1
+    assert np.all(np.diff(trace.t) >= 0) and trace.t[-1] >= 0.5 - arm.period

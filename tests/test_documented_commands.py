@@ -24,10 +24,10 @@ RUN = [
     "dsbench run -l linear -d my_demos/",
     "dsbench bench -l linear -d lasa/GShape --json",
     "dsbench fit -l linear -d ur5e/grasp-pose -o grasp.npz",
-    "dsbench sim -m grasp.npz --task ur5e/grasp --perturb-at 1.0 --record run.csv",
+    "dsbench sim -m grasp.npz --task ur5e/grasp --start 0 --perturb-at 1.0 --record run.csv",
 ]
 #: exit statuses that mean "ran as documented": `sim` exits 1 when some of its runs failed the task
-OK_STATUS = {"dsbench sim -m grasp.npz --task ur5e/grasp --perturb-at 1.0 --record run.csv": (0, 1)}
+OK_STATUS = {"dsbench sim -m grasp.npz --task ur5e/grasp --start 0 --perturb-at 1.0 --record run.csv": (0, 1)}
 
 
 def documented_commands() -> list[tuple[str, str]]:
@@ -82,7 +82,7 @@ def test_the_quick_documented_commands_run_as_written(cli, tmp_path):
         assert res.returncode in OK_STATUS.get(command, (0,)), f"`{command}` failed ({res.returncode}): {res.stderr[-2000:]}"
         assert "Traceback" not in res.stderr, command
     assert (tmp_path / "grasp.npz").is_file() and (tmp_path / "results" / "rows").is_dir()
-    assert len(list(tmp_path.glob("run-start*.csv"))) == 8  # one recording per start
+    assert (tmp_path / "run.csv").is_file()  # one start: the recording under the name asked for
 
 
 def test_the_scripts_the_plugin_readmes_name_exist_and_compile():

@@ -32,7 +32,7 @@ def rows(results):
 def test_third_party_learner_is_scored_and_failures_become_rows(cli, env, tmp_path, toy_dataset):
     results = tmp_path / "res"
     res = cli("run", "-l", "decay", "-l", "sleepy", "-l", "boom", "-d", toy_dataset, "-s", "0", "--results", results,
-              "--timeout", "20", "-q", env=env)
+              "--timeout", "10", "-q", env=env)
     assert res.returncode == 1, res.stderr  # a failed job fails the run; the last line says how many
     assert "3 jobs: 1 ok, 2 failed" in res.stdout and res.stdout.strip().splitlines()[-1].endswith(
         "FAILED: 2 of 3 jobs (their rows' error column says why; --retry-failed reruns them)")

@@ -170,6 +170,8 @@ class ControlLoop:
         k = 0
         try:
             while True:
+                if k == len(rows):  # more cycles than the robot's clock allows: its state lags the loop (load)
+                    rows = np.concatenate([rows, np.zeros_like(rows)])
                 t = robot.time()
                 sample = self.target.poll(t)
                 if sample is not None and sample[0] != last_stamp:

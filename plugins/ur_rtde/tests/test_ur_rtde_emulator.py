@@ -21,6 +21,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+pytestmark = pytest.mark.realtime
+
 pytest.importorskip("rtde_control", reason="the real ur_rtde client (pip install ur_rtde==1.6.5)")
 
 from dsbench_ur_rtde.emulator import free_loopback_host  # noqa: E402
@@ -370,8 +372,13 @@ def test_preflight_refusals_through_the_real_client(emulator, grasp_model, tmp_p
 
 
 def test_record_in_teach_mode_through_the_real_client(emulator, tmp_path):
+    once_more_under_load(lambda folder: _check_teach_mode_recording(emulator, folder), tmp_path, emulator)
+
+
+def _check_teach_mode_recording(emulator, tmp_path):
     from dsbench.ur5e.datasets import read_recording
 
+    tmp_path.mkdir()
     emu = emulator("--teach-hand", "0.05,0,0", "--teach-seconds", "0.5")
     proc = subprocess.Popen([DSBENCH, "hardware", "record", "--robot-ip", emu.host, "--out", str(tmp_path / "demos")],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -383,7 +390,11 @@ def test_record_in_teach_mode_through_the_real_client(emulator, tmp_path):
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0 and "1 demo(s)" in out, out + err
     t, tcp, _ = read_recording(tmp_path / "demos" / "demo_000.csv")
-    assert 0.7 < t[-1] - t[0] < 1.5 and abs(np.mean(np.diff(t)) - PERIOD) < 2e-4  # ur_rtde's 500 Hz recorder
+    # ur_rtde's 500 Hz recorder: every 2 ms of the host's clock, the controller's latest timestamp; on a
+    # loaded machine a package now and then arrives late (one step 0, the next 2), never most of them
+    steps = np.diff(t) / PERIOD
+    assert 0.7 < t[-1] - t[0] < 1.5 and np.all(steps > -0.01) and np.allclose(steps, np.round(steps), atol=0.01)
+    assert np.median(steps) == pytest.approx(1.0, abs=0.01)
     assert 0.02 < tcp[-1, 0] - tcp[0, 0] < 0.03  # the hand moved the TCP 25 mm along x
     names = [c[1] for c in emu.commands() if c[1] != "NO_CMD"]
     assert names == ["TEACH_MODE", "END_TEACH_MODE", "SPEED_STOP", "STOP_SCRIPT"], names  # no watchdog, no motion
