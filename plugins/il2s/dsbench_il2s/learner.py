@@ -88,6 +88,8 @@ class IL2S(Learner):
     guide_gap     how far a guide point keeps from the demos, times the demos' reach (normalised)
     guide_points  guide points drawn per training point, from each of the two regions (before the
                   ones near the demos are dropped)
+    slack         how much worse than the best-scoring copy (a fraction of its score) a copy may score
+                  and still be kept for bringing more probe starts home
 
     Coordinates are normalised per unit group (``DemoSet.unit_groups``: metres and radians each by
     their own largest magnitude) for training, and scaled back in ``predict``.
@@ -116,6 +118,7 @@ class IL2S(Learner):
         "far_field": '"free", "guided" (guide points away from the demos head home) or "auto" (guided if free strands a probe)',
         "guide_gap": "how far guide points keep from the demo samples, times the demos' reach",
         "guide_points": "guide points drawn per training point from each region (box and ball)",
+        "slack": "a copy is kept for bringing every probe home only if it scores within (1 + slack) of the best",
     }
 
     def __init__(
@@ -133,7 +136,7 @@ class IL2S(Learner):
         anchor: str = "auto",
         candidates: int = 3,
         checkpoints: int = 4,
-        epochs: int = 1000,
+        epochs: int = 500,
         lr: float = 3e-3,
         batch_size: int = 256,
         subsample: int = 4,
@@ -141,6 +144,7 @@ class IL2S(Learner):
         far_field: str = "auto",
         guide_gap: float = 0.15,
         guide_points: float = 1.0,
+        slack: float = 0.25,
     ):
         self.alpha = alpha
         self.beta = beta
@@ -162,6 +166,7 @@ class IL2S(Learner):
         self.far_field = far_field
         self.guide_gap = guide_gap
         self.guide_points = guide_points
+        self.slack = slack
 
     # -- training ---------------------------------------------------------------------------
     def _check_params(self) -> None:
@@ -172,6 +177,8 @@ class IL2S(Learner):
             raise ValueError(f"far_field must be one of {FAR_FIELDS}, got {self.far_field!r}")
         if not float(self.guide_gap) >= 0 or not float(self.guide_points) > 0:
             raise ValueError(f"guide_gap must be >= 0 and guide_points > 0, got {self.guide_gap}, {self.guide_points}")
+        if not float(self.slack) >= 0:
+            raise ValueError(f"slack must be >= 0, got {self.slack}")
         if not float(self.beta) >= 0:
             raise ValueError(f"beta must be >= 0, got {self.beta}")
         for name in ("candidates", "checkpoints", "subsample"):
@@ -188,16 +195,20 @@ class IL2S(Learner):
         reach = float(np.sqrt(((states / scale) ** 2).sum(1)).max())  # the demos' reach, normalised
         start = float(self.damping_radius) * reach
         modes = {"free": (False,), "guided": (True,), "auto": (False, True)}[self.far_field]
+        picked = None
         for guided in modes:
             X, Y = x / scale, xd / scale
             if guided:
                 gx, gv = _guide_points(demos, X, scale, reach, float(self.guide_gap), float(self.guide_points),
                                        int(self.seed))
                 X, Y = np.concatenate([X, gx]), np.concatenate([Y, gv])
-            picked = self._train_and_select(X, Y, len(x), scale, start, demos)
-            if picked[0]["selection_home"].max() == 1:  # a snapshot brings every probe start home
+            fit = self._train_and_select(X, Y, len(x), scale, start, demos), guided
+            # the guided fit replaces the free one only if it brings more probe starts home
+            if picked is None or _home_of(fit[0][0]) > _home_of(picked[0][0]):
+                picked = fit
+            if _home_of(picked[0][0]) == 1:  # a snapshot brings every probe start home
                 break
-        state, self.loss_history_ = picked
+        (state, self.loss_history_), guided = picked
         self._set_state({**state, "far_field_guided": np.array(guided)})
         self.dim_ = x.shape[1]
         return self
@@ -249,16 +260,20 @@ class IL2S(Learner):
             torch.set_num_threads(threads)
             torch.set_flush_denormal(False)  # torch's default; it has no getter to restore a caller's choice
         scores = np.array(scores)
-        # each copy's best checkpoint, best copy first: the first that also brings every probe start home
-        # is kept; if none does, the one that brings most home (a check costs a 5x-long rollout, so each
-        # copy is checked once: several checkpoints of one copy tend to strand the same starts)
+        # each copy's best checkpoint, best copy first, as long as it scores within (1 + slack) of the best:
+        # the first that also brings every probe start home is kept; if none does, the one that brings
+        # most home (a check costs a 5x-long rollout, so each copy is checked once: several checkpoints
+        # of one copy tend to strand the same starts). Without the slack a copy 7x worse than the best
+        # was kept for bringing home the 3% of probes the best one stranded (lasa/Sshape seed 1: 527 mm
+        # DTW instead of 68 mm); a fit that strands some is trained again guided (``far_field``).
         best = np.argmin(np.where(np.isfinite(scores), scores, np.inf), axis=0)
         order = sorted(range(len(plan)), key=lambda k: (scores[best[k], k], k))
         home = np.full(scores.shape, -1.0)  # the fraction of probe starts brought home; -1: not checked
         mark, kept = best[order[0]], order[0]
+        bound = (1.0 + float(self.slack)) * scores[mark, kept]
         for k in order:
             m = best[k]
-            if not np.isfinite(scores[m, k]):
+            if not np.isfinite(scores[m, k]) or (k != order[0] and scores[m, k] > bound):
                 break
             home[m, k] = _returns_home(self._query_path(snapshots[m][k]), demos)
             if home[m, k] > home[mark, kept]:
@@ -400,6 +415,12 @@ def _initialise(model, inits: list[int], seed: int) -> None:
             for mine, theirs in zip(ours, one, strict=True):
                 for k in (k for k, j in enumerate(inits) if j == i):
                     mine[k] = theirs[0]
+
+
+def _home_of(state: dict[str, np.ndarray]) -> float:
+    """The fraction of probe starts the kept snapshot of a selection brings home."""
+    m, k = state["selection_kept"]
+    return float(state["selection_home"][m, k])
 
 
 def _checkpoints(epochs: int, count: int) -> list[int]:

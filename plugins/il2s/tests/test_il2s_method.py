@@ -315,6 +315,7 @@ def _copies_best_first(errors: np.ndarray) -> list[tuple[int, int]]:
 def test_fit_passes_over_a_candidate_that_strands_a_probe_start(gshape, monkeypatch):
     import dsbench_il2s.learner as module
 
+    monkeypatch.setattr(module.IL2S, "__init__", _with_slack(1e9))  # every copy within reach: the order alone
     calls = []
 
     def first_fails(path, demos):
@@ -339,6 +340,40 @@ def test_fit_passes_over_a_candidate_that_strands_a_probe_start(gshape, monkeypa
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: next(fractions))
     model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free").fit(gshape)
     assert model.selection_["kept"] == ranked[1] and model.selection_["home"][ranked[1]] == 0.9
+
+
+def _with_slack(slack):
+    init = IL2S.__init__
+
+    def __init__(self, **kw):
+        init(self, **{"slack": slack, **kw})
+
+    return __init__
+
+
+def test_a_copy_far_worse_than_the_best_is_not_kept_for_bringing_more_probes_home(gshape, monkeypatch):
+    """The probe check goes down the ranking only while a copy scores within (1 + slack) of the best:
+    with slack 0 the best copy is checked alone and kept, whatever it strands."""
+    import dsbench_il2s.learner as module
+
+    calls = []
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos: 0.5 if not calls.append(path) else 0)
+    common = dict(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free")
+    model = IL2S(slack=0.0, **common).fit(gshape)
+    ranked = _copies_best_first(model.selection_["reproduction_error"])
+    assert len(calls) == 1 and model.selection_["kept"] == ranked[0] and model.selection_["home"][ranked[0]] == 0.5
+    errors = model.selection_["reproduction_error"]
+    # a slack that reaches the second copy's score, not the third's: two checks, the second copy all home
+    ratio = [errors[mk] / errors[ranked[0]] - 1 for mk in ranked[1:3]]
+    calls.clear()
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos: float(len(calls.append(path) or calls) == 2))
+    model = IL2S(slack=(ratio[0] + ratio[1]) / 2, **common).fit(gshape)
+    assert len(calls) == 2 and model.selection_["kept"] == ranked[1]
+    calls.clear()
+    model = IL2S(slack=ratio[0] / 2, **common).fit(gshape)  # the second copy is out of reach: the best stays
+    assert len(calls) == 1 and model.selection_["kept"] == ranked[0]
+    with pytest.raises(ValueError, match="slack"):
+        IL2S(slack=-1.0, **common).fit(gshape)
 
 
 def test_the_near_goal_rate_brings_a_sluggish_flow_home_within_the_protocol_horizon(trained, gshape):

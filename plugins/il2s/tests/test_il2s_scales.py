@@ -68,10 +68,16 @@ def test_auto_keeps_the_free_fit_when_it_brings_the_probes_home(docking, monkeyp
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: calls.append(path) or 1.0)
     model = IL2S(epochs=4, subsample=20, candidates=1, checkpoints=1).fit(docking)
     assert model.far_field_ == "free" and len(calls) == 1  # one check, one training: LASA fits stay as they were
+    # the free fit strands probes, the guided one fewer: it is kept (slack: both copies are checked)
     calls.clear()
-    monkeypatch.setattr(module, "_returns_home", lambda path, demos: float(bool(calls.append(path))))
-    model = IL2S(epochs=4, subsample=20, candidates=1, checkpoints=1).fit(docking)
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos: 0.0 if calls.append(path) or len(calls) <= 2 else 0.5)
+    model = IL2S(epochs=4, subsample=20, candidates=1, checkpoints=1, slack=1e9).fit(docking)
     assert model.far_field_ == "guided" and len(calls) == 4  # two checks per training
+    # the guided fit brings no more home: the free one stays
+    calls.clear()
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos: calls.append(path) or 0.25)
+    model = IL2S(epochs=4, subsample=20, candidates=1, checkpoints=1, slack=1e9).fit(docking)
+    assert model.far_field_ == "free" and len(calls) == 4
     assert IL2S.load_state_dict  # the flag travels with the model file
     with pytest.raises(ValueError, match="far_field"):
         IL2S(far_field="wild", epochs=1).fit(docking)
