@@ -334,8 +334,7 @@ def context_lines(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
         lines.append(f"**Split:** `{split}`, {len(datasets)} datasets" + (f": {SPLITS[split]}." if split in SPLITS else "."))
     else:
         lines.append(f"**Split:** {len(datasets)} dataset{'s' * (len(datasets) != 1)}, not a registered split.")
-    seeds = sorted(int(x) for x in ok["seed"].unique())
-    lines.append(f"**Seeds:** {len(seeds)} ({', '.join(map(str, seeds))}) per dataset.")
+    lines.append(_seeds_line(ok))
     if table.attrs.get("intervals"):
         lines.append(f"**Intervals:** [low, high] is the {stats.CONFIDENCE:.0%} percentile bootstrap interval of the mean "
                      f"over datasets: datasets (shapes) resampled with replacement, never demos, each one's value its "
@@ -349,6 +348,19 @@ def context_lines(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
                      f"needs at least {stats.MIN_DATASETS} (over one it means nothing); cells are mean ± std over "
                      "demos and seeds, and only equal values tie.")
     return lines
+
+
+def _seeds_line(ok: pd.DataFrame) -> str:
+    """The seeds each dataset was scored with: one set when all share it, else each set and its datasets."""
+    per_dataset = ok.groupby("dataset")["seed"].agg(lambda s: tuple(sorted(int(x) for x in s.unique())))
+    if per_dataset.nunique() <= 1:
+        seeds = per_dataset.iloc[0] if len(per_dataset) else ()
+        return f"**Seeds:** {len(seeds)} ({', '.join(map(str, seeds))}) per dataset."
+    groups = sorted(per_dataset.groupby(per_dataset).groups.items(), key=lambda kv: (-len(kv[0]), kv[0]))
+    parts = [f"{len(seeds)} ({', '.join(map(str, seeds))}) on {len(names)} dataset{'s' * (len(names) != 1)}"
+             + (f" ({', '.join(sorted(names))})" if len(names) <= 6 else "") for seeds, names in groups]
+    return ("**Seeds:** not the same on every dataset: " + "; ".join(parts)
+            + ". Each dataset counts once in the intervals, whatever its number of seeds.")
 
 
 def render(df: pd.DataFrame, fmt_name: str = "md", metrics=None, detail_metric: str | None = None,

@@ -76,6 +76,15 @@ def six_shapes(gap: float, seeds=(0, 1)):
     return pd.DataFrame(out)
 
 
+def test_the_header_names_each_datasets_seeds_when_they_differ():
+    df = six_shapes(gap=0.5, seeds=(0, 1, 2))
+    df = df[~(df["dataset"].isin(["lasa/Sshape", "lasa/Worm"]) & (df["seed"] > 0))]  # two shapes with seed 0 only
+    md = render(df, "md", metrics=("dtw",))
+    assert ("**Seeds:** not the same on every dataset: 3 (0, 1, 2) on 4 datasets (lasa/Angle, lasa/CShape, "
+            "lasa/GShape, lasa/PShape); 1 (0) on 2 datasets (lasa/Sshape, lasa/Worm).") in md
+    assert "per dataset." not in md
+
+
 def test_intervals_ties_and_the_paired_test_with_enough_datasets():
     df = six_shapes(gap=0.5)
     table, _ = summary(df, metrics=("dtw", "convergence"))
