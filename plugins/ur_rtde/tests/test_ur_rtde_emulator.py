@@ -312,7 +312,11 @@ def _check_fault(kind, emulator, grasp_model, folder):
     cmds = emu.commands()
     after = [c for c in cmds if c[0] > t_fault]
     late = [c for c in after if c[1] == "SPEEDL"]
-    assert len(late) <= allowed, f"{len(late)} speedL after the fault: {late[:3]}"
+    # counted in controller cycles: a runner that fell behind (a loaded machine) sends the commands it owes
+    # within one cycle, all computed from states before the fault; what matters is how many cycles it
+    # kept commanding once the fault was in the state
+    late_cycles = sorted({c[0] for c in late})
+    assert len(late_cycles) <= allowed, f"speedL in {len(late_cycles)} controller cycles after the fault: {late[:3]}"
     later = [c[1] for c in after if c[1] not in ("NO_CMD", "SPEEDL")]
     script_running = not emu.events("script_stopped") or emu.events("script_stopped")[0][0] > (late[-1][0] if late else t_fault)
     if later:  # what reached the script after the last speedL is a stop

@@ -15,6 +15,9 @@ from dsbench_ur_rtde.envelope import Envelope
 from dsbench_ur_rtde.session import run_session
 from dsbench_ur_rtde.targets import UDPTarget, packet
 
+# the envelope counts overruns on the wall clock: a loaded machine adds some (make test runs these alone)
+pytestmark = pytest.mark.realtime
+
 ENV = Envelope(cycle_budget=0.02, max_overruns=3)
 DT = 0.002
 DURATION = 0.5
