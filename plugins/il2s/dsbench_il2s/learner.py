@@ -202,13 +202,13 @@ class IL2S(Learner):
                 gx, gv = _guide_points(demos, X, scale, reach, float(self.guide_gap), float(self.guide_points),
                                        int(self.seed))
                 X, Y = np.concatenate([X, gx]), np.concatenate([Y, gv])
-            fit = self._train_and_select(X, Y, len(x), scale, start, demos), guided
+            state, history = self._train_and_select(X, Y, len(x), scale, start, demos)
             # the guided fit replaces the free one only if it brings more probe starts home
-            if picked is None or _home_of(fit[0][0]) > _home_of(picked[0][0]):
-                picked = fit
-            if _home_of(picked[0][0]) == 1:  # a snapshot brings every probe start home
+            if picked is None or _home_of(state) > _home_of(picked[0]):
+                picked = state, history, guided
+            if _home_of(picked[0]) == 1:  # a snapshot brings every probe start home
                 break
-        (state, self.loss_history_), guided = picked
+        state, self.loss_history_, guided = picked
         self._set_state({**state, "far_field_guided": np.array(guided)})
         self.dim_ = x.shape[1]
         return self
@@ -273,7 +273,7 @@ class IL2S(Learner):
         bound = (1.0 + float(self.slack)) * scores[mark, kept]
         for k in order:
             m = best[k]
-            if not np.isfinite(scores[m, k]) or (k != order[0] and scores[m, k] > bound):
+            if not np.isfinite(scores[m, k]) or scores[m, k] > bound:  # the best copy is within it (slack >= 0)
                 break
             home[m, k] = _returns_home(self._query_path(snapshots[m][k]), demos)
             if home[m, k] > home[mark, kept]:
