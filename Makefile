@@ -19,12 +19,14 @@ $(VENV)/.installed: pyproject.toml $(wildcard plugins/*/pyproject.toml)
 	$(BIN)/pip install --quiet -e '.[test,ray]' $(addprefix -e ,$(PLUGINS))
 	touch $@
 
-# every learner x the six lasa/six (= lasa/tune) shapes x 3 seeds (the default);
-# the table is written even when jobs failed (it lists them); make still reports the failure
+# the headline comparison (issue 21, docs/protocol.md): every learner x the 24 lasa/heldout shapes, which no
+# default was tuned on, x 3 seeds (the default), with 95% bootstrap intervals and tie marks. The tuning split's
+# table (leaderboards/lasa.md) is made by the command in its header. The table is written even when jobs
+# failed (it lists them); make still reports the failure
 leaderboard: env
-	status=0; $(BIN)/dsbench run -d lasa/six --results results/lasa -j $(JOBS) || status=$$?; \
-	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/six -o leaderboards/lasa.md && \
-	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/six --format csv -o leaderboards/lasa.csv && exit $$status
+	status=0; $(BIN)/dsbench run -d lasa/heldout --results results/lasa -j $(JOBS) || status=$$?; \
+	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/heldout -o leaderboards/lasa-heldout.md && \
+	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/heldout --format csv -o leaderboards/lasa-heldout.csv && exit $$status
 
 # every core for the tests, then the real-time ones (the ur_rtde emulator's) alone on a quiet machine; these race
 # an emulator process at 500 Hz on a shared machine, so a failure is run again up to twice (a defect fails all three)
