@@ -66,10 +66,18 @@ def test_pose_variant_extends_the_position_variant_with_the_rotation_to_the_goal
     np.testing.assert_allclose(full.demos[0].x[0, :3], rg.T @ (tcp[i, :3] - goal[i, :3]), atol=1e-12)
 
 
-def test_regenerating_a_demo_is_byte_identical(tmp_path):
+def test_regenerating_a_demo_is_byte_identical_on_one_machine_and_matches_the_shipped_file(tmp_path):
     task = "ur5e/docking"
-    path = recording.scripted_recording(task, 0, 0).write_csv(tmp_path / "demo_000.csv")
-    assert path.read_bytes() == SHIPPED[task][0].read_bytes()
+    first = recording.scripted_recording(task, 0, 0).write_csv(tmp_path / "a.csv")
+    again = recording.scripted_recording(task, 0, 0).write_csv(tmp_path / "b.csv")
+    assert first.read_bytes() == again.read_bytes()  # nothing unseeded: the same command, the same bytes
+    # the shipped file was recorded on an Intel Xeon; another CPU family rounds differently through the closed
+    # loop (OpenBLAS picks its kernels per CPU): on an AMD EPYC this demo differs by at most 2.3e-5, the seven
+    # docking demos by 2.8e-4 (m or rad), the grasp demos not at all; 1e-3 says "the same motion"
+    made, shipped = pd.read_csv(first), pd.read_csv(SHIPPED[task][0])
+    assert list(made.columns) == list(shipped.columns) and len(made) == len(shipped)
+    assert np.array_equal(made["timestamp"].to_numpy(), shipped["timestamp"].to_numpy())
+    np.testing.assert_allclose(made.to_numpy(), shipped.to_numpy(), rtol=0, atol=1e-3)
 
 
 def _as_real_arm_recording(src: Path, dst: Path, drop_goal=True) -> Path:
