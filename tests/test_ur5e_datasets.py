@@ -71,9 +71,9 @@ def test_regenerating_a_demo_is_byte_identical_on_one_machine_and_matches_the_sh
     first = recording.scripted_recording(task, 0, 0).write_csv(tmp_path / "a.csv")
     again = recording.scripted_recording(task, 0, 0).write_csv(tmp_path / "b.csv")
     assert first.read_bytes() == again.read_bytes()  # nothing unseeded: the same command, the same bytes
-    # the shipped file was recorded on an Intel Xeon; another CPU family rounds differently through the closed
-    # loop (OpenBLAS picks its kernels per CPU): on an AMD EPYC this demo differs by at most 2.3e-5, the seven
-    # docking demos by 2.8e-4 (m or rad), the grasp demos not at all; 1e-3 says "the same motion"
+    # the shipped file was recorded on an Intel Xeon; another CPU family may round differently through the closed
+    # loop (cause not pinned down): on an AMD EPYC this demo differs by at most 2.3e-5, the seven docking demos by
+    # 2.8e-4 (m or rad), the grasp demos not at all; 1e-3 says "the same motion"
     made, shipped = pd.read_csv(first), pd.read_csv(SHIPPED[task][0])
     assert list(made.columns) == list(shipped.columns) and len(made) == len(shipped)
     assert np.array_equal(made["timestamp"].to_numpy(), shipped["timestamp"].to_numpy())
