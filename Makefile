@@ -48,8 +48,10 @@ browser:
 	         "sudo apt-get install -y chromium) or set DSBENCH_CHROMIUM=/path/to/chromium" >&2; exit 1; \
 	fi
 
+# issue 19's speed figures: two `dsbench bench` runs of linear, IL2S, CLF-GMR and NEUM-GPR on lasa/GShape, each
+# appended to benchmarks/speed.jsonl (machine, revision, date), then a table with medians and the targets
 bench: env
-	$(BIN)/dsbench bench -d lasa/GShape
+	$(BIN)/python benchmarks/speed.py
 
 clean:
 	rm -rf $(VENV) results
