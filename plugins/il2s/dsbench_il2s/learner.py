@@ -69,14 +69,10 @@ class IL2S(Learner):
                   under "auto": 2 x candidates models); fit keeps the one whose reproductions of
                   the demos stray least (their DTW, ``_reproduction_error``; ``selection_`` lists them).
                   Batched, six models train in about twice the time of one
-    checkpoints   how often every candidate is scored: at this many epochs evenly spaced from the
-                  middle of training to its end; the best candidate at its best checkpoint is kept,
+    checkpoints   how often every candidate is scored: at this many epochs evenly spaced over the
+                  second half of training; the best candidate at its best checkpoint is kept,
                   unless its flow strands a start near the demos (``_returns_home``): then the
                   next best that does not
-    survivors     how many copies train on after the first checkpoint: the best-scoring there (successive
-                  halving; the others keep their first-checkpoint snapshot in the selection). 0: all.
-                  A survivor's gradients are those it would get beside all the others; only the last
-                  bits of the vectorised Adam update change with how many copies share it
     epochs        passes over the (subsampled) demo points
     lr            Adam learning rate at the start; decays by cosine to lr / 100
     batch_size    demo points per Adam step
@@ -113,8 +109,7 @@ class IL2S(Learner):
         "activation": '"smooth_relu" (C¹, the method) or "relu" (the paper\'s ablation)',
         "anchor": '"tangent", "value" (the paper\'s) or "auto" (a candidate with each): how g is anchored at the goal',
         "candidates": "models trained side by side; fit keeps the one reproducing the demos best",
-        "checkpoints": "times each candidate is scored, from the middle of training to its end",
-        "survivors": "copies that train on after the first checkpoint, the best-scoring there (0: all)",
+        "checkpoints": "times each candidate is scored over the second half of training",
         "epochs": "passes over the (subsampled) demo points",
         "lr": "Adam learning rate at the start (cosine decay to lr / 100)",
         "batch_size": "demo points per Adam step",
@@ -133,7 +128,7 @@ class IL2S(Learner):
         beta: float = 0.5,
         eps: float = 0.01,
         d: float = 0.1,
-        damping: float = 0.5,
+        damping: float = 0.1,
         damping_radius: float = 0.0,
         fcnn_widths: tuple[int, ...] = (64, 64),
         icnn_widths: tuple[int, ...] = (32, 32),
@@ -141,7 +136,6 @@ class IL2S(Learner):
         anchor: str = "auto",
         candidates: int = 3,
         checkpoints: int = 4,
-        survivors: int = 2,
         epochs: int = 500,
         lr: float = 3e-3,
         batch_size: int = 256,
@@ -164,7 +158,6 @@ class IL2S(Learner):
         self.anchor = anchor
         self.candidates = candidates
         self.checkpoints = checkpoints
-        self.survivors = survivors
         self.epochs = epochs
         self.lr = lr
         self.batch_size = batch_size
@@ -191,8 +184,6 @@ class IL2S(Learner):
         for name in ("candidates", "checkpoints", "subsample"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
-        if int(self.survivors) < 0:
-            raise ValueError(f"survivors must be 0 (all) or a positive integer, got {self.survivors}")
 
     def fit(self, demos) -> "IL2S":
         self._check_params()
@@ -255,26 +246,15 @@ class IL2S(Learner):
             _initialise(model, [i for i, _ in plan], int(self.seed))
             run = _Training(model, X, Y, weight, self)
             bar = tqdm(total=epochs, desc=f"il2s fit ({len(plan)} candidates)", leave=False, disable=None)
-            # per checkpoint: every copy's score and exported state (NaN and None: no longer trained)
-            scores, snapshots = [], []
-            survivors = int(self.survivors)
-            for j, mark in enumerate(marks):
+            scores, snapshots = [], []  # per checkpoint: every copy's score and exported state
+            for mark in marks:
                 run.train(mark - run.done, bar)
-                # every copy still trained, as it is now, scored by how well its rollouts reproduce the demos
-                exported, row = [None] * len(plan), [np.nan] * len(plan)
-                for slot, k in enumerate(run.alive):
-                    exported[k] = {**_export(model, slot, scale), "damping_start": np.array(start),
-                                   "beta": np.array(float(self.beta)),
-                                   "anchor_tangent": np.array(plan[k][1] == "tangent")}
-                    row[k] = _reproduction_error(self._query_path(exported[k]), demos)
-                scores.append(row)
+                # every copy as it is now, scored by how well its rollouts reproduce the demos
+                exported = [{**_export(model, k, scale), "damping_start": np.array(start),
+                             "beta": np.array(float(self.beta)), "anchor_tangent": np.array(a == "tangent")}
+                            for k, (_, a) in enumerate(plan)]
+                scores.append([_reproduction_error(self._query_path(e), demos) for e in exported])
                 snapshots.append(exported)
-                if j == 0 and 0 < survivors < len(run.alive) and len(marks) > 1:
-                    # successive halving: the copies that trail at the middle of training seldom win (on
-                    # lasa/tune, 18 jobs, the copy kept from six fully trained ones was among the best two
-                    # at 5/8 of training in 16, and within 0.6 mm of that in the other two)
-                    ranked = sorted(run.alive, key=lambda k: (not np.isfinite(row[k]), row[k], k))
-                    run.keep(sorted(ranked[:survivors]))
             bar.close()
         finally:
             torch.set_num_threads(threads)
@@ -387,29 +367,8 @@ class _Training:
         # fused: one kernel for every parameter instead of a dozen small operations each (a fifth of a step)
         self.opt = torch.optim.Adam(model.parameters(), lr=float(params.lr), fused=True)
         self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=steps, eta_min=float(params.lr) / 100)
-        self.history = np.full((len(model.anchors), int(params.epochs)), np.nan)  # per copy, mean loss per epoch
+        self.history = np.empty((len(model.anchors), int(params.epochs)))  # per copy, mean loss per epoch
         self.done = 0
-        #: the copies still trained, by their index in the fit's plan (model slot i holds copy alive[i])
-        self.alive = list(range(len(model.anchors)))
-
-    def keep(self, copies: list[int]) -> None:
-        """Train only these copies (plan indices, a subset of ``alive``) from now on: their weights and
-        Adam moments are sliced out. Gradients do not depend on the other copies (tested); the fused Adam
-        update of a smaller tensor can round differently in its last bits, so a survivor is another draw
-        of the same training from here, not a bit-exact continuation."""
-        import torch
-
-        slots = torch.tensor([self.alive.index(k) for k in copies])
-        with torch.no_grad():
-            for p in self.model.parameters():
-                state = self.opt.state.get(p, {})
-                p.data = p.data[slots].clone()
-                for name, value in state.items():
-                    if torch.is_tensor(value) and value.dim() and value.shape[0] == len(self.alive):
-                        state[name] = value[slots].clone()
-        self.model.anchors = tuple(self.model.anchors[i] for i in slots.tolist())
-        self.model.tangent = self.model.tangent[slots]
-        self.alive = list(copies)
 
     def train(self, epochs: int, bar) -> None:
         import torch
@@ -428,9 +387,9 @@ class _Training:
                 self.sched.step()
                 model.icnn.project()
                 total += losses.detach().double() * len(idx)
-            self.history[self.alive, self.done] = (total / n).numpy()
+            self.history[:, self.done] = (total / n).numpy()
             bar.update()
-            bar.set_postfix(loss=f"{np.nanmin(self.history[:, self.done]):.4g}", refresh=False)
+            bar.set_postfix(loss=f"{self.history[:, self.done].min():.4g}", refresh=False)
             self.done += 1
 
 
@@ -465,17 +424,11 @@ def _home_of(state: dict[str, np.ndarray]) -> float:
 
 
 def _checkpoints(epochs: int, count: int) -> list[int]:
-    """``count`` epochs evenly spaced over the second half of training, from its middle to its end.
-
-    The first one is where ``survivors`` are chosen: at the middle (0.8; 0.7's first was at 5/8), so the
-    copies that are dropped cost half a training each."""
+    """``count`` epochs evenly spaced over the second half of training, the last one at the end."""
     if count < 1:
         raise ValueError(f"checkpoints must be a positive integer, got {count}")
-    if epochs <= 0:
-        return [0]
-    if count == 1:
-        return [epochs]
-    return sorted({max(1, round(epochs * (0.5 + 0.5 * j / (count - 1)))) for j in range(count)})
+    marks = sorted({max(1, round(epochs * (1 - 0.5 * j / count))) for j in range(count)})
+    return marks if epochs > 0 else [0]
 
 
 def _returns_home(path, demos) -> float:

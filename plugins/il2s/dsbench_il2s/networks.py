@@ -75,9 +75,7 @@ class Nominal(nn.Module):
         for k, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = torch.baddbmm(b, x, w.transpose(1, 2))
             if k < last:
-                # tanh(u) = 2σ(2u) − 1: the same function, and torch's CPU sigmoid is vectorised where its
-                # float32 tanh is not (a (6, 257, 64) batch: about 100 µs against 270 µs, an eighth of a step)
-                x = 2.0 * torch.sigmoid(2.0 * x) - 1.0
+                x = torch.tanh(x)
         return x
 
     def forward(self, xa: torch.Tensor) -> torch.Tensor:

@@ -283,12 +283,12 @@ def test_far_field_pull_acts_only_outside_the_damping_radius(gshape):
 def test_fit_keeps_the_candidate_that_reproduces_the_demos_best(gshape):
     from dsbench_il2s.learner import _reproduction_error
 
-    common = dict(epochs=20, subsample=20, seed=3, far_field="free", survivors=0)  # every copy to the end
+    common = dict(epochs=20, subsample=20, seed=3, far_field="free")
     auto = IL2S(anchor="auto", candidates=2, checkpoints=3, **common).fit(gshape)
     sel = auto.selection_
     scores = sel["reproduction_error"]
     assert list(sel["anchor"]) == ["tangent", "value", "tangent", "value"]
-    assert list(sel["epochs"]) == [10, 15, 20] and scores.shape == (3, 4)
+    assert list(sel["epochs"]) == [13, 17, 20] and scores.shape == (3, 4)
     assert len(set(np.round(scores[-1], 9))) == 4, "the candidates should differ"
     mark, kept = sel["kept"]
     assert (mark, kept) == np.unravel_index(np.argmin(scores), scores.shape)
@@ -297,9 +297,8 @@ def test_fit_keeps_the_candidate_that_reproduces_the_demos_best(gshape):
     assert _reproduction_error(auto._path, gshape) == pytest.approx(scores[mark, kept], rel=1e-12)
     assert len(auto.loss_history_) == sel["epochs"][mark]
     # initialisation 0 does not depend on the candidates beside it: one candidate trains the same first model
-    # (up to the last bits of the fused Adam update, which depend on the tensor's size: 3e-4 after 20 epochs)
     alone = IL2S(anchor="tangent", candidates=1, checkpoints=3, **common).fit(gshape)
-    np.testing.assert_allclose(alone.selection_["reproduction_error"][:, 0], scores[:, 0], rtol=2e-3)
+    np.testing.assert_allclose(alone.selection_["reproduction_error"][:, 0], scores[:, 0], rtol=1e-4)
     with pytest.raises(ValueError, match="anchor"):
         IL2S(anchor="median", epochs=1).fit(gshape)
     for bad in (dict(candidates=0), dict(checkpoints=0)):
@@ -307,28 +306,8 @@ def test_fit_keeps_the_candidate_that_reproduces_the_demos_best(gshape):
             IL2S(epochs=1, **bad).fit(gshape)
 
 
-def test_only_the_survivors_train_on_after_the_first_checkpoint(gshape):
-    """Successive halving: at the first checkpoint the ``survivors`` best-scoring copies go on, the
-    others keep the snapshot scored there; up to it the fit is the one that trains every copy."""
-    common = dict(candidates=3, checkpoints=3, epochs=20, subsample=20, seed=3, far_field="free")
-    full = IL2S(survivors=0, **common).fit(gshape).selection_["reproduction_error"]
-    sel = IL2S(survivors=2, **common).fit(gshape).selection_
-    pruned = sel["reproduction_error"]
-    np.testing.assert_array_equal(pruned[0], full[0])  # the same training up to the first checkpoint
-    survivors = sorted(np.argsort(full[0])[:2])
-    for row in pruned[1:]:
-        assert list(np.flatnonzero(np.isfinite(row))) == survivors
-    # a survivor's gradients are those it had beside all six; only the optimiser's last bits differ
-    np.testing.assert_allclose(pruned[1:, survivors], full[1:, survivors], rtol=0.02)
-    mark, kept = sel["kept"]
-    assert pruned[mark, kept] == np.nanmin(pruned)  # the best snapshot of any copy, dropped ones included
-    with pytest.raises(ValueError, match="survivors"):
-        IL2S(survivors=-1, epochs=1).fit(gshape)
-
-
 def _copies_best_first(errors: np.ndarray) -> list[tuple[int, int]]:
-    """(checkpoint, copy) of each copy's best checkpoint, best copy first (NaN: a dropped copy's later checkpoints)."""
-    errors = np.where(np.isnan(errors), np.inf, errors)
+    """(checkpoint, copy) of each copy's best checkpoint, best copy first."""
     best = np.argmin(errors, axis=0)
     return sorted(((int(best[k]), k) for k in range(errors.shape[1])), key=lambda mk: errors[mk])
 
