@@ -232,10 +232,14 @@ def _pose_diff(a, b):
 def test_docking_on_the_streamed_drifting_target_matches_the_sim_backend(emulator, docking_model, tmp_path):
     # The emulator streams the drifting docking target over UDP (--stream) and holds it at its t = 0 pose
     # until the first speedL (--target-clock motion, the default), as the sim task starts the target's
-    # clock with the run: both runs then chase the same motion from the same start, and the final poses
-    # agree far inside 1 mm / 0.5° (measured ~0.08 mm / 0.013°; what is left is the stream's 100 Hz
-    # sampling, the real-time jitter and the 1 µm stream noise). Without that hold the target would have
-    # drifted for however long the client took to connect (seconds: ~6 mm apart at the end).
+    # clock with the run: both runs then chase the same motion from the same start, and at the robot time
+    # the live run ends the two poses agree inside 1 mm / 0.5° (what is left is the stream's 100 Hz
+    # sampling and latency, the real-time jitter and the 1 µm stream noise). Without that hold the target
+    # would have drifted for however long the client took to connect (seconds: ~6 mm apart at the end).
+    # The sim run keeps running past its own end at the goal: near the end the arm trails the drifting
+    # target at ~4.5 mm/s, just inside the 5 mm/s of "converged", so when a run first counts as
+    # converged varies by seconds with the jitter (9.7 to 12.9 s measured), and final poses taken at
+    # different times differed by up to 23 mm while the motions agreed.
     port = _free_udp_port()
     emu = emulator("--scene", "docking", "--stream", f"udp:{port}")
     offset = next(line.split()[-1] for line in emu.lines if line.startswith("tracked body offset:"))
@@ -243,7 +247,9 @@ def test_docking_on_the_streamed_drifting_target_matches_the_sim_backend(emulato
     live = run("run", "--robot-ip", emu.host, "-m", str(docking_model), "--dataset", "ur5e/docking-pose", "--target",
                f"udp:{port}", f"--goal-offset={offset}", WORKSPACE, "--duration", "20", "--max-overruns", "0",
                "--log", str(live_log))
-    assert live.returncode == 0 and "hardware run: stopped" in live.stdout, live.stdout + live.stderr
+    # ended at the goal, or (the arm trailing the target just inside "converged") docked at the time limit
+    ended = "hardware run: stopped" in live.stdout or "hardware run: time_limit" in live.stdout
+    assert live.returncode == 0 and ended, live.stdout + live.stderr
     assert "stream " in live.stdout  # the goal came over UDP
     motion = [c[1] for c in emu.commands() if c[1] != "NO_CMD"]
     assert motion[0] == "SET_WATCHDOG" and motion.count("SPEEDL") > 1000
@@ -254,11 +260,13 @@ def test_docking_on_the_streamed_drifting_target_matches_the_sim_backend(emulato
 
     sim_log = tmp_path / "sim.csv"
     sim = run("run", "--backend", "sim", "--target", "sim:docking", "-m", str(docking_model), "--dataset",
-              "ur5e/docking-pose", "--duration", "20", "--log", str(sim_log))
-    assert sim.returncode == 0 and "hardware run: stopped" in sim.stdout, sim.stdout + sim.stderr
-    a, b = _final_pose(live_log), _final_pose(sim_log)
-    mm, deg = _pose_diff(a, b)
-    assert mm < 1.0 and deg < 0.5, f"emulator vs sim final pose: {mm:.3f} mm, {deg:.3f}°"
+              "ur5e/docking-pose", "--duration", "20", "--keep-running", "--log", str(sim_log))
+    assert sim.returncode == 0 and "hardware run: time_limit" in sim.stdout, sim.stdout + sim.stderr
+    live_rows, sim_rows = pd.read_csv(live_log), pd.read_csv(sim_log)
+    t_end = live_rows.timestamp.iloc[-1] - live_rows.timestamp.iloc[0]
+    same_time = sim_rows.iloc[int(np.argmin(np.abs(sim_rows.timestamp - sim_rows.timestamp.iloc[0] - t_end)))]
+    mm, deg = _pose_diff(_final_pose(live_log), np.array([same_time[f"actual_TCP_pose_{i}"] for i in range(6)]))
+    assert mm < 1.0 and deg < 0.5, f"emulator vs sim at t = {t_end:.3f} s: {mm:.3f} mm, {deg:.3f}°"
     # and both docked: at the (moving) goal they were tracking when the run ended
     for log in (live_log, sim_log):
         last = pd.read_csv(log).iloc[-1]

@@ -74,8 +74,9 @@ def _stream(ctrl, spec: str, stop: threading.Event, noise: float = 0.0, seed: in
     frame = 0
     rng = np.random.default_rng([seed, 7])
     while not stop.wait(0.01):
-        with ctrl.lock:
-            pose = rotations.matrix_to_pose(ctrl.body_pose(ctrl.sim.time()))
+        # no ctrl.lock: the body's pose is a function of the sim clock, and a thread waiting for the lock
+        # lost it to the controller cycle after cycle on a loaded machine (a stale stream, the runner held)
+        pose = rotations.matrix_to_pose(ctrl.body_pose(ctrl.sim.time()))
         if noise > 0:
             pose[:3] += rng.normal(0.0, noise, 3)
         frame += 1

@@ -1,7 +1,8 @@
 """The emulated UR e-series controller: the PyBullet UR5e stepped at 500 Hz on the wall clock.
 
 One thread (:meth:`Controller.run`) does, every 2 ms, what the controller does in one cycle:
-the RTDE input watchdog, scheduled faults, one ``sync()`` of the running control script
+read what each RTDE client has sent (this cycle's inputs), the RTDE input watchdog, scheduled
+faults, one ``sync()`` of the running control script
 (:mod:`dsbench_ur_rtde.emulator.script`), the motion (speedl / servo / stop ramps, teach mode),
 one physics step of :class:`dsbench.ur5e.sim.UR5eSim` (contact or joint limit: a protective
 stop), the controller clock, then a state snapshot that the RTDE server
@@ -218,6 +219,8 @@ class Controller:
 
     def step(self) -> None:
         with self.lock:
+            for conn in self.rtde_connections():  # this cycle's inputs: what each client has sent so far
+                conn.poll()
             self._watchdog_check()
             self._faults_check()
             if self.script is not None and self.runtime_state == PLAYING:

@@ -1,7 +1,8 @@
 """The RTDE server (port 30004): negotiation, recipes, start/pause, data packages both ways, text messages.
 
-One :class:`RTDEConnection` per client. Its reader thread answers requests in order; its data
-packages are sent from the controller's cycle (:meth:`RTDEConnection.publish`), every
+One :class:`RTDEConnection` per client, read by the controller's own thread at the start of every
+cycle (:meth:`RTDEConnection.poll`: requests answered in order, data packages become that cycle's
+inputs); its data packages are sent from the controller's cycle (:meth:`RTDEConnection.publish`), every
 ``500 / frequency`` cycles per output recipe, through a non-blocking send buffer: a client that
 stops reading loses packages (counted) instead of stalling the controller.
 """
@@ -83,6 +84,7 @@ class RTDEConnection:
         self.drop_until = None
         self.hold_until = None
         self.held: deque = deque()
+        self.inbuf = bytearray()  # bytes received, not yet handled
 
     # -- writing --------------------------------------------------------------------------
     def _write(self, data: bytes, *, droppable: bool = False) -> None:
@@ -146,30 +148,45 @@ class RTDEConnection:
         self.sock.close()
 
     # -- reading --------------------------------------------------------------------------
-    def _read(self, n: int) -> bytes | None:
-        buf = bytearray()
-        while len(buf) < n:
-            try:
-                chunk = self.sock.recv(n - len(buf))
-            except OSError:
-                return None
-            if not chunk:
-                return None
-            buf += chunk
-        return bytes(buf)
+    def poll(self) -> None:
+        """Handle every complete message the client has sent so far; called by the controller at the
+        start of each cycle, as a real controller samples its RTDE inputs once a cycle. Never blocks.
 
-    def serve(self) -> None:
+        The controller's own thread reads, not a thread per connection: on a 2-core machine that also
+        runs ur_rtde's spinning waitPeriod, a reader thread lost the controller's lock to it cycle after
+        cycle while it caught up (a released lock is not handed to its waiter), and without the lock was
+        still now and then not run for 50 ms while the controller kept its 500 Hz; the client's packages
+        (~1 kB) waited in the socket and the input watchdog expired on a client that had kept it fed."""
+        if self.closed:  # closed by a fault or a failed write: drop it from the controller's cycle
+            self.server.closed(self)
+            return
+        alive = True
         try:
-            while not self.closed:
-                head = self._read(p.HEADER.size)
-                if head is None:
+            while True:
+                try:
+                    chunk = self.sock.recv(65536, socket.MSG_DONTWAIT)
+                except (BlockingIOError, InterruptedError):
                     break
-                size, kind = p.HEADER.unpack(head)
-                payload = self._read(size - p.HEADER.size) if size > p.HEADER.size else b""
-                if payload is None:
+                except OSError:  # reset by the client
+                    alive = False
                     break
+                if not chunk:
+                    alive = False
+                    break
+                self.inbuf += chunk
+            while len(self.inbuf) >= p.HEADER.size:
+                size, kind = p.HEADER.unpack_from(self.inbuf)
+                if size < p.HEADER.size:
+                    raise ValueError(f"message size {size} < {p.HEADER.size}")
+                if len(self.inbuf) < size:
+                    break
+                payload = bytes(self.inbuf[p.HEADER.size:size])
+                del self.inbuf[:size]
                 self.handle(kind, payload)
-        finally:
+        except Exception as exc:  # a malformed stream ends this connection, never the controller's loop
+            self.ctrl.event("rtde_read_error", f"connection {self.id}: {exc!r}")
+            alive = False
+        if not alive:
             self.server.closed(self)
 
     def handle(self, kind: int, payload: bytes) -> None:
@@ -252,8 +269,7 @@ class RTDEServer:
                 self.connections.append(conn)
             with self.ctrl.lock:
                 self.ctrl.publishers.append(conn.publish)
-            self.ctrl.event("rtde_connected", f"connection {conn.id}")
-            threading.Thread(target=conn.serve, name=f"rtde-{conn.id}", daemon=True).start()
+            self.ctrl.event("rtde_connected", f"connection {conn.id}")  # from now on the controller polls it
 
     def inputs_in_use(self, conn: RTDEConnection) -> set[str]:
         with self.lock:
@@ -265,8 +281,9 @@ class RTDEServer:
             if conn.publish in self.ctrl.publishers:
                 self.ctrl.publishers.remove(conn.publish)
         with self.lock:
-            if conn in self.connections:
-                self.connections.remove(conn)
+            if conn not in self.connections:
+                return
+            self.connections.remove(conn)
         conn.close()
         self.ctrl.event("rtde_disconnected", f"connection {conn.id}")
 
