@@ -32,7 +32,7 @@ leaderboard: env
 # an emulator process at 500 Hz on a shared machine, so a failure is run again up to twice (a defect fails all three)
 test: env
 	status=0; $(BIN)/python -m pytest -q -n $(JOBS) -m "not realtime" tests $(addsuffix tests,$(PLUGINS)) || status=$$?; \
-	$(BIN)/python -m pytest -q -m realtime --reruns 2 tests $(addsuffix tests,$(PLUGINS)) || status=$$?; exit $$status
+	$(BIN)/python -m pytest -q -rR -m realtime --reruns 2 tests $(addsuffix tests,$(PLUGINS)) || status=$$?; exit $$status
 
 # the report's browser test (tests/test_report_browser.py) drives the system's headless Chromium through
 # Playwright's Python package (the test extra); `playwright install` would download a browser and fails offline

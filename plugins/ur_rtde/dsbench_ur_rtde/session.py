@@ -185,7 +185,7 @@ def run_session(robot, policy, source, env: Envelope, *, duration: float, log_pa
             if error is not None:
                 outcome = _record_error(guarded, events, error)
             if report.log_path is not None and len(log):
-                log.write_csv(report.log_path)
+                _write_keeping_period(guarded, lambda: log.write_csv(report.log_path))
     report.outcome = outcome
     report.runlog = log
     report.status = _status(outcome)
@@ -231,10 +231,11 @@ def _loop(guarded, policy, target, env, health, events, log, duration, stop_at_g
     return trace.outcome
 
 
-def _while_keeping_period(guarded, work):
+def _while_keeping_period(guarded, work, *, robot_errors: bool = True):
     """``work()`` on a helper thread while this one keeps the control period (and so kicks the
     controller's watchdog, which stops the program after 50 ms without a package): a certificate
-    check takes longer than that. Its result, or its exception, once it is done."""
+    check takes longer than that. Its result, or its exception, once it is done. ``robot_errors``
+    False: a failing period (the link lost) stops the kicking, and the work is still waited for."""
     out: dict = {}
 
     def run():
@@ -249,11 +250,23 @@ def _while_keeping_period(guarded, work):
         # no watchdog to kick (the sim backend, a read-only arm): keeping the period would only step
         # a simulated clock by however many periods fit in the check's wall time (load-dependent)
         thread.join()
-    while thread.is_alive():
-        guarded.wait_period()
+    try:
+        while thread.is_alive():
+            guarded.wait_period()
+    except Exception:
+        if robot_errors:
+            raise
+        thread.join()
     if "error" in out:
         raise out["error"]
     return out["value"]
+
+
+def _write_keeping_period(guarded, write) -> None:
+    """The run log, after the stop: writing a 20 s run's CSV takes ~0.3 s, in which the watchdog would
+    end the program under the runner (and ur_rtde's stop in the disconnect then complains on stderr
+    that no script runs); the runner's own stopScript ends it instead."""
+    _while_keeping_period(guarded, write, robot_errors=False)
 
 
 def _record_error(guarded, events, error: Exception, settle: float = 0.25) -> str:

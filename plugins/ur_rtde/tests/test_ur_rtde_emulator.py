@@ -194,6 +194,8 @@ def test_grasp_dry_run_then_live_run_match_the_sim_backend(emulator, grasp_model
     motion = [c[1] for c in commands if c[1] != "NO_CMD"]
     assert motion[0] == "SET_WATCHDOG" and motion.count("SPEEDL") > 1000
     assert motion[len(motion) - 1 - motion[::-1].index("SPEEDL") + 1] == "SPEED_STOP"  # the first after the last SPEEDL
+    # the runner's stopScript ends the program, not the watchdog while the run log is written (~0.3 s)
+    assert [e[2] for e in emu.events("script_stopped")] == ["stopScript"] and not live.stderr, emu.events()
     assert emu.exit_speed() < 1e-3
 
     sim_log = tmp_path / "sim.csv"
