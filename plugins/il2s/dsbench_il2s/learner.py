@@ -40,6 +40,11 @@ PROBES, PROBE_BOX, PROBE_SEED, PROBE_STRIDE = 64, 1.5, 20261213, 4
 #: box enlarged GUIDE_BOX times) and half from the ball round the goal of GUIDE_BALL times the
 #: demos' reach (where a robot's starts lie), seeded by (seed, GUIDE_SEED)
 GUIDE_BOX, GUIDE_BALL, GUIDE_SEED = 1.5, 1.25, 20261215
+
+#: a fit whose kept model still strands probe starts (after the guided training of ``far_field``)
+#: answers with a faster certified decay: α times DECAY_FACTOR, DECAY_FACTOR², ... (at most
+#: DECAY_STEPS of them), the first that brings every probe home (``_faster_decay``)
+DECAY_FACTOR, DECAY_STEPS = 1.25, 8
 FAR_FIELDS = ("auto", "free", "guided")
 
 
@@ -90,6 +95,11 @@ class IL2S(Learner):
                   ones near the demos are dropped)
     slack         how much worse than the best-scoring copy (a fraction of its score) a copy may score
                   and still be kept for bringing more probe starts home
+
+    A kept model that still strands probe starts (its flow obeys the certificate but decays too
+    slowly for the protocol's horizon) is queried with a larger α, the smallest of α·1.25ᵏ
+    (k ≤ 8) that brings every probe home; ``alpha_`` is the rate the model answers with (``alpha``
+    when nothing was stranded), and the certificate holds with it.
 
     Coordinates are normalised per unit group (``DemoSet.unit_groups``: metres and radians each by
     their own largest magnitude) for training, and scaled back in ``predict``.
@@ -209,9 +219,30 @@ class IL2S(Learner):
             if _home_of(picked[0]) == 1:  # a snapshot brings every probe start home
                 break
         state, self.loss_history_, guided = picked
-        self._set_state({**state, "far_field_guided": np.array(guided)})
+        state = {**state, "far_field_guided": np.array(guided)}
+        if _home_of(state) < 1.0:
+            state = self._faster_decay(state, demos)
+        self._set_state(state)
         self.dim_ = x.shape[1]
         return self
+
+    def _faster_decay(self, state: dict[str, np.ndarray], demos) -> dict[str, np.ndarray]:
+        """``state`` answering with the smallest α·DECAY_FACTORᵏ that brings every probe start home, or
+        the one that brings most home (ties: the smaller). The trained networks are unchanged: only the
+        projection is stricter, V̇ ≤ −α'V − βε‖x‖² with α' > α, so the certificate still holds. lasa/Sshape
+        seed 0 (0.7.0): 84 % of probes and 83 of 100 protocol starts home at α = 0.25, all at 0.39
+        (DTW 76.3 mm against 69.5); trained with α = 0.6 instead, all home at 144 mm."""
+        alpha = float(self.alpha)
+        best_home, best_alpha = _home_of(state), alpha
+        if alpha > 0:
+            for k in range(1, DECAY_STEPS + 1):
+                trial = alpha * DECAY_FACTOR ** k
+                home = _returns_home(self._query_path({**state, "alpha": np.array(trial)}), demos)
+                if home > best_home:
+                    best_home, best_alpha = home, trial
+                if home == 1.0:
+                    break
+        return {**state, "alpha": np.array(best_alpha), "alpha_home": np.array(best_home)}
 
     def _train_and_select(self, X, Y, n_demo: int, scale, start, demos):
         """Train the candidates on normalised points (X, Y), the demos' first n_demo rows (guide points after
@@ -333,10 +364,13 @@ class IL2S(Learner):
         #: whether the kept model was trained with guide points away from the demos (``far_field``)
         self.far_field_ = "guided" if bool(state.get("far_field_guided", False)) else "free"
         self._one_shape = (1, np.asarray(state["icnn_W"]).shape[1])
+        #: the decay rate the model answers with: ``alpha``, or the faster one of ``_faster_decay``
+        self.alpha_ = float(state["alpha"]) if "alpha" in state else float(self.alpha)
         self._path = self._query_path(state)
 
     def _query_path(self, state: dict[str, np.ndarray]) -> QueryPath:
-        return QueryPath(state, alpha=self.alpha, eps=self.eps, d=self.d, kind=self.activation,
+        alpha = float(state["alpha"]) if "alpha" in state else float(self.alpha)  # files before 0.7.1: the parameter
+        return QueryPath(state, alpha=alpha, eps=self.eps, d=self.d, kind=self.activation,
                          damping=self.damping, anchor=_anchor(state))
 
     @property

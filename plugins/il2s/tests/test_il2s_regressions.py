@@ -2,8 +2,9 @@
 
 A full default fit (about 20-30 s on 2 cores): the certificate alone does not bring a start home within
 the protocol's horizon, the fitted flow has to, so only a real fit can show it. lasa/Sharpc seed 0 under
-0.5.1 (no near-goal rate β) left 21 of 107 starts 0.66-3 mm short of the goal. (lasa/Sshape seed 0 still
-leaves 17 of 100 random starts short under 0.7.0, issue 19: it is not listed until it converges.)
+0.5.1 (no near-goal rate β) left 21 of 107 starts 0.66-3 mm short of the goal. lasa/Sshape seed 0 left 17
+of 100 random starts 1.5-13 mm short under 0.7.0 (its flow obeys the certificate at α = 0.25 but decays too
+slowly for the horizon); 0.7.1 answers such a fit with a faster certified decay (``IL2S._faster_decay``).
 Training is chaotic across CPU families (the same code gives other bits on another CPU), so a failure
 here on a new machine says: look at this fit, not necessarily that the code regressed.
 """
@@ -23,3 +24,19 @@ def test_a_default_fit_brings_every_protocol_start_home(shape, seed):
     assert convergence_demos(ev) == 1.0, "an extended reproduction ends outside the tolerance"
     assert convergence_random(ev) == 1.0, f"{100 * (1 - convergence_random(ev)):.0f} of 100 random starts end short"
     assert model.far_field_ == "free"  # no guided second training was needed: the fit is one training long
+
+
+def test_a_fit_that_strands_probes_answers_with_a_faster_certified_decay(tmp_path):
+    from dsbench.stability import check_certificate
+
+    demos = load_shape("Sshape")
+    model = IL2S(seed=0).fit(demos)
+    # free and guided training both kept a model stranding probe starts: the rate was raised, not retrained
+    assert model.far_field_ == "guided" and model.alpha_ > model.alpha
+    ev = Evaluation(model, demos, seed=0)
+    assert convergence_demos(ev) == 1.0 and convergence_random(ev) == 1.0
+    assert check_certificate(model, demos).ok  # V̇ ≤ −α'V − βε‖x‖² with the larger α'
+    # the rate is part of the model file: the loaded model answers with it, not with the parameter α
+    loaded = IL2S.load(model.save(tmp_path / "sshape.npz"))
+    x = demos.stacked()[0][::50]
+    assert loaded.alpha_ == model.alpha_ and (loaded.predict(x) == model.predict(x)).all()
