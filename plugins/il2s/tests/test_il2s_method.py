@@ -316,6 +316,7 @@ def test_fit_passes_over_a_candidate_that_strands_a_probe_start(gshape, monkeypa
     import dsbench_il2s.learner as module
 
     monkeypatch.setattr(module.IL2S, "__init__", _with_slack(1e9))  # every copy within reach: the order alone
+    monkeypatch.setattr(module.IL2S, "_faster_decay", _selection_only)
     calls = []
 
     def first_fails(path, demos):
@@ -342,6 +343,38 @@ def test_fit_passes_over_a_candidate_that_strands_a_probe_start(gshape, monkeypa
     assert model.selection_["kept"] == ranked[1] and model.selection_["home"][ranked[1]] == 0.9
 
 
+def _selection_only(self, state, demos):
+    """``IL2S._faster_decay`` left out: these tests count the selection's own probe checks."""
+    return state
+
+
+def test_a_fit_still_stranding_probes_answers_with_the_smallest_faster_decay_that_brings_them_home(gshape, monkeypatch):
+    import dsbench_il2s.learner as module
+    from dsbench_il2s.inference import _ALPHA
+
+    rates = []
+
+    def home(path, demos):  # probes come home once the projection's rate reaches 0.6 (0.25 x 1.25^4 = 0.61)
+        rates.append(float(path.params[_ALPHA]))
+        return 1.0 if rates[-1] >= 0.6 else 0.5
+
+    monkeypatch.setattr(module, "_returns_home", home)
+    model = IL2S(candidates=1, checkpoints=1, epochs=8, subsample=20, seed=4, far_field="free").fit(gshape)
+    assert rates == pytest.approx([0.25] + [0.25 * 1.25 ** k for k in range(1, 5)])  # selection, then k = 1 ... 4
+    assert model.alpha == 0.25 and model.alpha_ == pytest.approx(0.25 * 1.25 ** 4)
+    assert float(model._path.params[_ALPHA]) == model.alpha_  # the rate the model answers with
+    x = gshape.stacked()[0][::40]
+    v, grad = model.lyapunov(x), model.lyapunov_gradient(x)
+    # the stricter certificate holds at the training points: V̇ ≤ −α'V (the β term only adds)
+    assert np.all(np.einsum("ij,ij->i", grad, model.predict(x)) <= -model.alpha_ * v + 1e-9)
+
+    rates.clear()
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos: rates.append(1) or 0.5)
+    model = IL2S(candidates=1, checkpoints=1, epochs=8, subsample=20, seed=4, far_field="free").fit(gshape)
+    # no rate brings more home: the parameter stays, after DECAY_STEPS tries
+    assert len(rates) == 1 + module.DECAY_STEPS and model.alpha_ == model.alpha
+
+
 def _with_slack(slack):
     init = IL2S.__init__
 
@@ -356,6 +389,7 @@ def test_a_copy_far_worse_than_the_best_is_not_kept_for_bringing_more_probes_hom
     with slack 0 the best copy is checked alone and kept, whatever it strands."""
     import dsbench_il2s.learner as module
 
+    monkeypatch.setattr(module.IL2S, "_faster_decay", _selection_only)
     calls = []
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: 0.5 if not calls.append(path) else 0)
     common = dict(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free")

@@ -64,6 +64,7 @@ def test_guided_fit_converges_from_random_and_robot_starts(docking):
 def test_auto_keeps_the_free_fit_when_it_brings_the_probes_home(docking, monkeypatch):
     import dsbench_il2s.learner as module
 
+    monkeypatch.setattr(module.IL2S, "_faster_decay", lambda self, state, demos: state)  # the selection's checks only
     calls = []
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: calls.append(path) or 1.0)
     model = IL2S(epochs=4, subsample=20, candidates=1, checkpoints=1).fit(docking)
