@@ -244,7 +244,7 @@ def _while_keeping_period(guarded, work, *, robot_errors: bool = True):
         except BaseException as exc:  # handed to the caller below
             out["error"] = exc
 
-    thread = threading.Thread(target=run, name="dsbench-certify", daemon=True)
+    thread = threading.Thread(target=run, name="dsbench-keep-period", daemon=True)
     thread.start()
     if getattr(getattr(guarded, "robot", None), "watchdog_hz", None) is None:
         # no watchdog to kick (the sim backend, a read-only arm): keeping the period would only step

@@ -174,9 +174,13 @@ def test_the_real_client_reads_the_joints_and_moves_the_arm_with_speedl(emulator
     assert emu.exit_speed() < 1e-3
 
 
+def _pose(row, column="actual_TCP_pose"):
+    """The UR pose in one run-log row (``column``: actual_TCP_pose or goal_TCP_pose)."""
+    return np.array([row[f"{column}_{i}"] for i in range(6)])
+
+
 def _final_pose(log):
-    last = pd.read_csv(log).iloc[-1]
-    return np.array([last[f"actual_TCP_pose_{i}"] for i in range(6)])
+    return _pose(pd.read_csv(log).iloc[-1])
 
 
 def test_grasp_dry_run_then_live_run_match_the_sim_backend(emulator, grasp_model, tmp_path):
@@ -267,13 +271,12 @@ def test_docking_on_the_streamed_drifting_target_matches_the_sim_backend(emulato
     live_rows, sim_rows = pd.read_csv(live_log), pd.read_csv(sim_log)
     t_end = live_rows.timestamp.iloc[-1] - live_rows.timestamp.iloc[0]
     same_time = sim_rows.iloc[int(np.argmin(np.abs(sim_rows.timestamp - sim_rows.timestamp.iloc[0] - t_end)))]
-    mm, deg = _pose_diff(_final_pose(live_log), np.array([same_time[f"actual_TCP_pose_{i}"] for i in range(6)]))
+    mm, deg = _pose_diff(_pose(live_rows.iloc[-1]), _pose(same_time))
     assert mm < 1.0 and deg < 0.5, f"emulator vs sim at t = {t_end:.3f} s: {mm:.3f} mm, {deg:.3f}°"
     # and both docked: at the (moving) goal they were tracking when the run ended
-    for log in (live_log, sim_log):
-        last = pd.read_csv(log).iloc[-1]
-        goal = np.array([last[f"goal_TCP_pose_{i}"] for i in range(6)])
-        mm, deg = _pose_diff(_final_pose(log), goal)
+    for log, rows in ((live_log, live_rows), (sim_log, sim_rows)):
+        last = rows.iloc[-1]
+        mm, deg = _pose_diff(_pose(last), _pose(last, "goal_TCP_pose"))
         assert mm < 3.0 and deg < 1.0, f"{log.name}: {mm:.3f} mm, {deg:.3f}° from the goal"
 
 
