@@ -38,6 +38,7 @@ class NeumGPR(Learner):
     param_docs = {  # symbols: dsbench_neum_gpr.neum and .gp
         "max_points": "demo points the GP and the energy are fitted on (evenly subsampled)",
         "gp_iters": "optimiser steps of the GP's marginal likelihood",
+        "gp_fit_points": "training points whose marginal likelihood sets the hyperparameters (evenly spaced; 0: all)",
         "gp_tol": "largest deviation of the sparse GP mean from the exact one (training inputs and "
                   "the random-start box), per RMS demo speed (0: the exact GP on every point)",
         "hidden": "tanh units of the energy function V",
@@ -57,6 +58,7 @@ class NeumGPR(Learner):
         *,
         max_points: int = 1000,
         gp_iters: int = 50,
+        gp_fit_points: int = 500,
         gp_tol: float = 1e-3,
         hidden: int = 10,
         beta: float = 10.0,
@@ -71,6 +73,7 @@ class NeumGPR(Learner):
     ):
         self.max_points = max_points
         self.gp_iters = gp_iters
+        self.gp_fit_points = gp_fit_points
         self.gp_tol = gp_tol
         self.hidden = hidden
         self.beta = beta
@@ -92,6 +95,8 @@ class NeumGPR(Learner):
             raise ValueError(f"alpha and gamma must be positive, got alpha={self.alpha}, gamma={self.gamma}")
         if not self.gp_tol >= 0:
             raise ValueError(f"gp_tol must be >= 0 (0: the exact GP), got {self.gp_tol}")
+        if int(self.gp_fit_points) < 0:
+            raise ValueError(f"gp_fit_points must be >= 0 (0: all training points), got {self.gp_fit_points}")
         if self.max_points < len(demos) * 2 + 1:
             raise ValueError(f"max_points={self.max_points} leaves fewer than 2 points per demo for {len(demos)} demos")
         x, xd = _subsample(demos, self.max_points - 1)
@@ -101,7 +106,8 @@ class NeumGPR(Learner):
         vscale = float(np.sqrt(np.mean(speeds ** 2)))
 
         gx, gy, noisy = gp_training_set(demos, self.max_points, radius, vscale)
-        hyper = fit_hyperparameters(gx, gy, noisy, iters=self.gp_iters, lengthscale=0.2)
+        fx, fy, fnoisy = _thinned(gx, gy, noisy, int(self.gp_fit_points))
+        hyper = fit_hyperparameters(fx, fy, fnoisy, iters=self.gp_iters, lengthscale=0.2)
         alpha_gp = solve(gx, gy, noisy, hyper)
         if self.gp_tol > 0:  # the same posterior mean on far fewer kernel points (gp.sparse_mean)
             check = np.vstack([gx, _box(demos, N_CHECK_BOX) / radius])
@@ -224,6 +230,20 @@ def gp_training_set(demos, max_points: int, radius: float, vscale: float):
     gx = np.vstack([x, np.zeros((1, d))]) / radius
     gy = np.vstack([xd, np.zeros((1, d))]) / vscale
     return gx, gy, np.r_[np.ones(len(x)), 0.0]
+
+
+def _thinned(gx: np.ndarray, gy: np.ndarray, noisy: np.ndarray, count: int):
+    """The training set the hyperparameters are fitted on: ``count`` evenly spaced points of it, the
+    goal (last, noise-free) always among them; all of it when count is 0 or not smaller.
+
+    The marginal likelihood costs a Cholesky of the n x n kernel matrix per evaluation, about n³:
+    on LASA's densely sampled demos every other point says almost nothing new about the lengthscales
+    and the noise, so they are fitted on a thinned set and the posterior is then solved on all points."""
+    n = len(gx)
+    if count <= 0 or count >= n:
+        return gx, gy, noisy
+    keep = np.unique(np.r_[np.linspace(0, n - 2, count - 1).round().astype(int), n - 1])
+    return gx[keep], gy[keep], noisy[keep]
 
 
 def _box(demos, n: int) -> np.ndarray:

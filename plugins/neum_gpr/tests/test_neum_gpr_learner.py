@@ -9,7 +9,7 @@ from dsbench.stability import sample_box
 from dsbench.testing import check_learner, toy_demos
 
 from dsbench_neum_gpr import gp
-from dsbench_neum_gpr.learner import N_CHECK_BOX, NeumGPR, gp_training_set
+from dsbench_neum_gpr.learner import N_CHECK_BOX, NeumGPR, _thinned, gp_training_set
 
 # small budgets keep the folder fast; the method is the same as with the defaults
 FAST = dict(max_points=240, gp_iters=30, restarts=1, neum_iters=300)
@@ -126,6 +126,30 @@ def test_bad_parameters_are_refused(demos):
         NeumGPR(max_points=4).fit(demos)
     with pytest.raises(ValueError, match="gp_tol"):
         NeumGPR(gp_tol=-1.0).fit(demos)
+    with pytest.raises(ValueError, match="gp_fit_points"):
+        NeumGPR(gp_fit_points=-1).fit(demos)
+
+
+def test_hyperparameters_are_fitted_on_an_evenly_thinned_set_with_the_goal(demos):
+    gx, gy, noisy = gp_training_set(demos, 240, 1.0, 1.0)
+    fx, fy, fnoisy = _thinned(gx, gy, noisy, 80)
+    assert len(fx) == 80 and not fnoisy[-1] and fnoisy[:-1].all()  # the noise-free goal kept, last
+    np.testing.assert_array_equal(fx[-1], gx[-1])
+    rows = [-1]  # each kept point's row in the full set, in order (states may repeat: the next match)
+    for r in fx:
+        rows.append(int(next(i for i in np.flatnonzero((gx == r).all(1)) if i > rows[-1])))
+    rows = rows[1:]
+    assert rows[0] == 0 and max(np.diff(rows)) <= 4  # spread evenly over every demo, not a prefix
+    np.testing.assert_array_equal(fy, gy[rows])
+    for count in (0, len(gx), len(gx) + 5):  # 0 or no fewer than the set: all of it
+        assert _thinned(gx, gy, noisy, count)[0] is gx
+    # and fit uses it: the model's hyperparameters are those of the thinned set's marginal likelihood
+    model = NeumGPR(**{**FAST, "gp_fit_points": 80}).fit(demos)
+    gx, gy, noisy = gp_training_set(demos, model.max_points, model.radius_, model.vscale_)
+    hyper = gp.fit_hyperparameters(*_thinned(gx, gy, noisy, 80), iters=FAST["gp_iters"], lengthscale=0.2)
+    np.testing.assert_allclose(model.lengthscale_, hyper["lengthscale"])
+    full = gp.fit_hyperparameters(gx, gy, noisy, iters=FAST["gp_iters"], lengthscale=0.2)
+    assert not np.allclose(model.lengthscale_, full["lengthscale"])
 
 
 # -- the sparse GP mean and the compiled single-state path ------------------------------------------
