@@ -16,10 +16,14 @@ Training these networks is chaotic: a change in the last bit of one product (ano
 initialisation, another batch size of the batched products) moves a shape's DTW by tens of
 percent. So a fit trains several candidates side by side (``candidates``, both anchors each)
 and keeps the one, at the checkpoint, whose rollouts from the demo starts stay closest to the
-demos by DTW (``_reproduction_error``), instead of trusting one draw.
+demos by DTW (``_reproduction_error``), instead of trusting one draw. The projection holds for
+any decay rate it is evaluated with, so each candidate is also scored at a few faster rates
+α' > α (a stronger certificate) and answers with its best (``decay_rates``).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -46,6 +50,9 @@ GUIDE_BOX, GUIDE_BALL, GUIDE_SEED = 1.5, 1.25, 20261215
 #: DECAY_STEPS of them), the first that brings every probe home (``_faster_decay``)
 DECAY_FACTOR, DECAY_STEPS = 1.25, 8
 FAR_FIELDS = ("auto", "free", "guided")
+
+#: the decay rates a candidate is also scored with (``decay_rates`` of them): α·RATE_FACTOR, α·RATE_FACTOR², ...
+RATE_FACTOR = math.sqrt(2.0)
 
 
 class IL2S(Learner):
@@ -93,13 +100,18 @@ class IL2S(Learner):
     guide_gap     how far a guide point keeps from the demos, times the demos' reach (normalised)
     guide_points  guide points drawn per training point, from each of the two regions (before the
                   ones near the demos are dropped)
+    decay_rates   how many faster decay rates each copy's best checkpoint is also scored with, α·√2ᵏ for
+                  k = 1 … decay_rates (0: α alone): the copy answers with the rate whose reproductions
+                  stray least, and the copies are ranked at their best rates
     slack         how much worse than the best-scoring copy (a fraction of its score) a copy may score
                   and still be kept for bringing more probe starts home
 
-    A kept model that still strands probe starts (its flow obeys the certificate but decays too
-    slowly for the protocol's horizon) is queried with a larger α, the smallest of α·1.25ᵏ
-    (k ≤ 8) that brings every probe home; ``alpha_`` is the rate the model answers with (``alpha``
-    when nothing was stranded), and the certificate holds with it.
+    The projection can be evaluated with any rate α' ≥ α: V̇ ≤ −α'V − βε‖x‖² is then enforced, a
+    stronger certificate. Each copy's best checkpoint is scored at α·√2ᵏ (k ≤ ``decay_rates``) and
+    answers with its best-scoring rate. A kept model that still strands probe starts (its flow obeys
+    the certificate but decays too slowly for the protocol's horizon) is then queried with a larger
+    rate still, the smallest of its rate·1.25ᵏ (k ≤ 8) that brings every probe home; ``alpha_`` is
+    the rate the model answers with, and the certificate holds with it.
 
     Coordinates are normalised per unit group (``DemoSet.unit_groups``: metres and radians each by
     their own largest magnitude) for training, and scaled back in ``predict``.
@@ -129,6 +141,7 @@ class IL2S(Learner):
         "guide_gap": "how far guide points keep from the demo samples, times the demos' reach",
         "guide_points": "guide points drawn per training point from each region (box and ball)",
         "slack": "a copy is kept for bringing every probe home only if it scores within (1 + slack) of the best",
+        "decay_rates": "faster decay rates α·√2ᵏ (k = 1 … decay_rates) each candidate is also scored with (0: α alone)",
     }
 
     def __init__(
@@ -155,6 +168,7 @@ class IL2S(Learner):
         guide_gap: float = 0.15,
         guide_points: float = 1.0,
         slack: float = 0.25,
+        decay_rates: int = 6,
     ):
         self.alpha = alpha
         self.beta = beta
@@ -177,6 +191,7 @@ class IL2S(Learner):
         self.guide_gap = guide_gap
         self.guide_points = guide_points
         self.slack = slack
+        self.decay_rates = decay_rates
 
     # -- training ---------------------------------------------------------------------------
     def _check_params(self) -> None:
@@ -194,6 +209,8 @@ class IL2S(Learner):
         for name in ("candidates", "checkpoints", "subsample"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if int(self.decay_rates) < 0:
+            raise ValueError(f"decay_rates must be >= 0 (0: the parameter alpha alone), got {self.decay_rates}")
 
     def fit(self, demos) -> "IL2S":
         self._check_params()
@@ -227,12 +244,13 @@ class IL2S(Learner):
         return self
 
     def _faster_decay(self, state: dict[str, np.ndarray], demos) -> dict[str, np.ndarray]:
-        """``state`` answering with the smallest α·DECAY_FACTORᵏ that brings every probe start home, or
+        """``state`` answering with the smallest α·DECAY_FACTORᵏ that brings every probe start home (α: the rate
+        the selection gave it), or
         the one that brings most home (ties: the smaller). The trained networks are unchanged: only the
         projection is stricter, V̇ ≤ −α'V − βε‖x‖² with α' > α, so the certificate still holds. lasa/Sshape
         seed 0 (0.7.0): 84 % of probes and 83 of 100 protocol starts home at α = 0.25, all at 0.39
         (DTW 76.3 mm against 69.5); trained with α = 0.6 instead, all home at 144 mm."""
-        alpha = float(self.alpha)
+        alpha = self._rate(state)
         best_home, best_alpha = _home_of(state), alpha
         if alpha > 0:
             for k in range(1, DECAY_STEPS + 1):
@@ -298,13 +316,25 @@ class IL2S(Learner):
         # was kept for bringing home the 3% of probes the best one stranded (lasa/Sshape seed 1: 527 mm
         # DTW instead of 68 mm); a fit that strands some is trained again guided (``far_field``).
         best = np.argmin(np.where(np.isfinite(scores), scores, np.inf), axis=0)
-        order = sorted(range(len(plan)), key=lambda k: (scores[best[k], k], k))
+        # each copy's best checkpoint scored again at faster certified decay rates: it answers with the
+        # rate that reproduces the demos best (lasa/NShape seed 0: the tangent copy 681 mm at α, 105 at 2α)
+        rates = float(self.alpha) * RATE_FACTOR ** np.arange(int(self.decay_rates) + 1)
+        by_rate = np.empty((len(plan), len(rates)))  # copy, rate: the score of its best checkpoint
+        for k in range(len(plan)):
+            m = best[k]
+            by_rate[k] = [scores[m, k]] + [_reproduction_error(self._query_path({**snapshots[m][k], "alpha": np.array(r)}),
+                                                               demos) for r in rates[1:]]
+            j = int(np.argmin(np.where(np.isfinite(by_rate[k]), by_rate[k], np.inf)))
+            if j:
+                snapshots[m][k] = {**snapshots[m][k], "alpha": np.array(rates[j])}
+        score = np.where(np.isfinite(by_rate), by_rate, np.inf).min(axis=1)  # each copy at its best rate
+        order = sorted(range(len(plan)), key=lambda k: (score[k], k))
         home = np.full(scores.shape, -1.0)  # the fraction of probe starts brought home; -1: not checked
         mark, kept = best[order[0]], order[0]
-        bound = (1.0 + float(self.slack)) * scores[mark, kept]
+        bound = (1.0 + float(self.slack)) * score[kept]
         for k in order:
             m = best[k]
-            if not np.isfinite(scores[m, k]) or scores[m, k] > bound:  # the best copy is within it (slack >= 0)
+            if not np.isfinite(score[k]) or score[k] > bound:  # the best copy is within it (slack >= 0)
                 break
             home[m, k] = _returns_home(self._query_path(snapshots[m][k]), demos)
             if home[m, k] > home[mark, kept]:
@@ -313,7 +343,8 @@ class IL2S(Learner):
                 break
         selection = {"selection_scores": scores, "selection_epochs": np.array(marks), "selection_home": home,
                      "selection_tangent": np.array([a == "tangent" for _, a in plan]),
-                     "selection_kept": np.array([mark, kept])}
+                     "selection_kept": np.array([mark, kept]), "selection_rates": rates,
+                     "selection_rate_scores": by_rate}
         # the loss history up to the kept checkpoint (later epochs only appended to it)
         return {**snapshots[mark][kept], **selection}, run.history[kept, : marks[mark]].copy()
 
@@ -365,24 +396,31 @@ class IL2S(Learner):
         self.far_field_ = "guided" if bool(state.get("far_field_guided", False)) else "free"
         self._one_shape = (1, np.asarray(state["icnn_W"]).shape[1])
         #: the decay rate the model answers with: ``alpha``, or the faster one of ``_faster_decay``
-        self.alpha_ = float(state["alpha"]) if "alpha" in state else float(self.alpha)
+        self.alpha_ = self._rate(state)
         self._path = self._query_path(state)
 
+    def _rate(self, state: dict[str, np.ndarray]) -> float:
+        """The decay rate a state answers with: its own (0.7.1: a faster decay; 0.8: the selection's), else the parameter."""
+        return float(state["alpha"]) if "alpha" in state else float(self.alpha)
+
     def _query_path(self, state: dict[str, np.ndarray]) -> QueryPath:
-        alpha = float(state["alpha"]) if "alpha" in state else float(self.alpha)  # files before 0.7.1: the parameter
-        return QueryPath(state, alpha=alpha, eps=self.eps, d=self.d, kind=self.activation,
+        return QueryPath(state, alpha=self._rate(state), eps=self.eps, d=self.d, kind=self.activation,
                          damping=self.damping, anchor=_anchor(state))
 
     @property
     def selection_(self) -> dict[str, np.ndarray]:
-        """The candidates of the fit, per checkpoint epoch and candidate: reproduction error (data units),
-        whether they brought the probe starts home (1, 0; -1: not checked), the anchors, and which was kept."""
+        """The candidates of the fit, per checkpoint epoch and candidate: reproduction error at α (data units),
+        whether they brought the probe starts home (1, 0; -1: not checked), the anchors, and which was kept;
+        since 0.8 also the decay rates tried and, per candidate, its best checkpoint's error at each."""
         s = self._state
         if "selection_scores" not in s:  # files before 0.4 trained one model
             return {}
         mark, kept = (int(v) for v in s["selection_kept"])
-        return {"reproduction_error": s["selection_scores"], "epochs": s["selection_epochs"], "home": s["selection_home"],
-                "anchor": np.where(s["selection_tangent"], "tangent", "value"), "kept": (mark, kept)}
+        out = {"reproduction_error": s["selection_scores"], "epochs": s["selection_epochs"], "home": s["selection_home"],
+               "anchor": np.where(s["selection_tangent"], "tangent", "value"), "kept": (mark, kept)}
+        if "selection_rates" in s:
+            out.update(rates=s["selection_rates"], rate_error=s["selection_rate_scores"])
+        return out
 
 
 class _Training:

@@ -203,7 +203,7 @@ def test_compiled_query_path_matches_an_autograd_reimplementation(trained, gshap
     r = (x * x).sum(1).sqrt().detach()
     t = ((r - s["damping_start"]) / (0.25 * s["damping_start"])).clamp(0, 1) if s["damping_start"] > 0 else 1 + 0 * r
     fhat = h(x) - h(zero) - (a.damping * t * t * (3 - 2 * t))[:, None] * x
-    coef = torch.relu((grad_v * fhat).sum(1) + a.alpha * V + a.beta * a.eps * (x * x).sum(1)) / (grad_v * grad_v).sum(1)
+    coef = torch.relu((grad_v * fhat).sum(1) + a.alpha_ * V + a.beta * a.eps * (x * x).sum(1)) / (grad_v * grad_v).sum(1)
     f = (fhat - coef[:, None] * grad_v).detach().numpy()
     xs = x.detach().numpy() * scale.numpy()
     f = f * scale.numpy()
@@ -291,10 +291,13 @@ def test_fit_keeps_the_candidate_that_reproduces_the_demos_best(gshape):
     assert list(sel["epochs"]) == [13, 17, 20] and scores.shape == (3, 4)
     assert len(set(np.round(scores[-1], 9))) == 4, "the candidates should differ"
     mark, kept = sel["kept"]
-    assert (mark, kept) == np.unravel_index(np.argmin(scores), scores.shape)
+    # each copy at its best checkpoint, scored again at the faster rates; the copy best at its best rate is kept
+    np.testing.assert_array_equal(sel["rate_error"][:, 0], scores.min(axis=0))
+    assert kept == np.argmin(sel["rate_error"].min(axis=1)) and mark == np.argmin(scores[:, kept])
+    assert auto.alpha_ == sel["rates"][np.argmin(sel["rate_error"][kept])]
     assert auto.anchor_ == sel["anchor"][kept]
     # the kept model is the scored one, as it was at that checkpoint, with the loss history up to there
-    assert _reproduction_error(auto._path, gshape) == pytest.approx(scores[mark, kept], rel=1e-12)
+    assert _reproduction_error(auto._path, gshape) == pytest.approx(sel["rate_error"][kept].min(), rel=1e-12)
     assert len(auto.loss_history_) == sel["epochs"][mark]
     # initialisation 0 does not depend on the candidates beside it: one candidate trains the same first model
     alone = IL2S(anchor="tangent", candidates=1, checkpoints=3, **common).fit(gshape)
@@ -359,7 +362,8 @@ def test_a_fit_still_stranding_probes_answers_with_the_smallest_faster_decay_tha
         return 1.0 if rates[-1] >= 0.6 else 0.5
 
     monkeypatch.setattr(module, "_returns_home", home)
-    model = IL2S(candidates=1, checkpoints=1, epochs=8, subsample=20, seed=4, far_field="free").fit(gshape)
+    alone = dict(candidates=1, checkpoints=1, epochs=8, subsample=20, seed=4, far_field="free", decay_rates=0)
+    model = IL2S(**alone).fit(gshape)
     assert rates == pytest.approx([0.25] + [0.25 * 1.25 ** k for k in range(1, 5)])  # selection, then k = 1 ... 4
     assert model.alpha == 0.25 and model.alpha_ == pytest.approx(0.25 * 1.25 ** 4)
     assert float(model._path.params[_ALPHA]) == model.alpha_  # the rate the model answers with
@@ -370,9 +374,42 @@ def test_a_fit_still_stranding_probes_answers_with_the_smallest_faster_decay_tha
 
     rates.clear()
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: rates.append(1) or 0.5)
-    model = IL2S(candidates=1, checkpoints=1, epochs=8, subsample=20, seed=4, far_field="free").fit(gshape)
+    model = IL2S(**alone).fit(gshape)
     # no rate brings more home: the parameter stays, after DECAY_STEPS tries
     assert len(rates) == 1 + module.DECAY_STEPS and model.alpha_ == model.alpha
+
+
+def test_each_copy_answers_with_the_decay_rate_whose_reproductions_stray_least(gshape, monkeypatch):
+    """The rates tried are α·√2ᵏ (k ≤ decay_rates) at each copy's best checkpoint; the kept model answers
+    with the rate that scored best (here by a stand-in score, least at 0.7), and the stricter certificate
+    V̇ ≤ −α'V holds for it; decay_rates = 0 scores the checkpoints at α alone."""
+    import dsbench_il2s.learner as module
+    from dsbench_il2s.inference import _ALPHA
+
+    monkeypatch.setattr(module.IL2S, "_faster_decay", _selection_only)
+    scored = []
+
+    def by_rate(path, demos):
+        scored.append(float(path.params[_ALPHA]))
+        return 1.0 + abs(scored[-1] - 0.7)
+
+    monkeypatch.setattr(module, "_reproduction_error", by_rate)
+    common = dict(candidates=1, checkpoints=2, epochs=8, subsample=20, seed=4, far_field="free")
+    model = IL2S(decay_rates=4, **common).fit(gshape)
+    grid = 0.25 * np.sqrt(2.0) ** np.arange(5)
+    np.testing.assert_allclose(model.selection_["rates"], grid)
+    assert scored == pytest.approx([0.25] * 4 + list(grid[1:]) * 2)  # 2 checkpoints x 2 anchors, then each copy's rates
+    np.testing.assert_allclose(model.selection_["rate_error"][model.selection_["kept"][1]], 1.0 + abs(grid - 0.7))
+    assert model.alpha_ == pytest.approx(0.25 * np.sqrt(2.0) ** 3) and model.alpha == 0.25
+    x = gshape.stacked()[0][::40]
+    v, grad = model.lyapunov(x), model.lyapunov_gradient(x)
+    assert np.all(np.einsum("ij,ij->i", grad, model.predict(x)) <= -model.alpha_ * v + 1e-9)
+
+    scored.clear()
+    model = IL2S(decay_rates=0, **common).fit(gshape)
+    assert scored == [0.25] * 4 and model.alpha_ == 0.25 and model.selection_["rate_error"].shape == (2, 1)
+    with pytest.raises(ValueError, match="decay_rates"):
+        IL2S(decay_rates=-1, **common).fit(gshape)
 
 
 def _with_slack(slack):

@@ -5,13 +5,17 @@ the protocol's horizon, the fitted flow has to, so only a real fit can show it. 
 0.5.1 (no near-goal rate β) left 21 of 107 starts 0.66-3 mm short of the goal. lasa/Sshape seed 0 left 17
 of 100 random starts 1.5-13 mm short under 0.7.0 (its flow obeys the certificate at α = 0.25 but decays too
 slowly for the horizon); 0.7.1 answers such a fit with a faster certified decay (``IL2S._faster_decay``).
+lasa/NShape seed 0 reproduced its demos at 362 mm DTW under 0.7.1: five of its six copies strayed 600-1400 mm
+at α = 0.25, though the tangent copy traces the N at 2α (0.8 scores every copy at faster rates too).
 Training is chaotic across CPU families (the same code gives other bits on another CPU), so a failure
 here on a new machine says: look at this fit, not necessarily that the code regressed.
 """
 
 import pytest
 
-from dsbench.evaluation import Evaluation, convergence_demos, convergence_random
+import numpy as np
+
+from dsbench.evaluation import Evaluation, convergence_demos, convergence_random, dtw
 from dsbench.lasa import load_shape
 from dsbench_il2s.learner import IL2S
 
@@ -40,3 +44,22 @@ def test_a_fit_that_strands_probes_answers_with_a_faster_certified_decay(tmp_pat
     loaded = IL2S.load(model.save(tmp_path / "sshape.npz"))
     x = demos.stacked()[0][::50]
     assert loaded.alpha_ == model.alpha_ and (loaded.predict(x) == model.predict(x)).all()
+
+
+def test_a_copy_that_strays_at_alpha_is_kept_at_the_faster_rate_that_reproduces_the_demos(tmp_path):
+    from dsbench.stability import check_certificate
+
+    demos = load_shape("NShape")
+    model = IL2S(seed=0).fit(demos)
+    sel = model.selection_
+    _, kept = sel["kept"]
+    at_alpha = sel["rate_error"][:, 0]  # every copy's best checkpoint at the parameter α
+    assert sel["rates"][0] == model.alpha and model.alpha_ > model.alpha
+    assert model.alpha_ == sel["rates"][np.argmin(sel["rate_error"][kept])]
+    # the kept copy at its rate reproduces the demos far better than any copy at α (0.7.1 kept 362 mm)
+    assert sel["rate_error"][kept].min() < 0.5 * at_alpha.min()
+    ev = Evaluation(model, demos, seed=0)
+    assert np.mean(dtw(ev)) < 0.5 * at_alpha.min() and convergence_demos(ev) == 1.0 and convergence_random(ev) == 1.0
+    assert check_certificate(model, demos).ok  # V̇ ≤ −α'V − βε‖x‖² with the faster α'
+    loaded = IL2S.load(model.save(tmp_path / "nshape.npz"))
+    assert loaded.alpha_ == model.alpha_
