@@ -395,7 +395,7 @@ class IL2S(Learner):
         #: whether the kept model was trained with guide points away from the demos (``far_field``)
         self.far_field_ = "guided" if bool(state.get("far_field_guided", False)) else "free"
         self._one_shape = (1, np.asarray(state["icnn_W"]).shape[1])
-        #: the decay rate the model answers with: ``alpha``, or the faster one of ``_faster_decay``
+        #: the decay rate the model answers with: ``alpha``, the selection's faster rate, or ``_faster_decay``'s
         self.alpha_ = self._rate(state)
         self._path = self._query_path(state)
 
