@@ -244,9 +244,8 @@ class IL2S(Learner):
         return self
 
     def _faster_decay(self, state: dict[str, np.ndarray], demos) -> dict[str, np.ndarray]:
-        """``state`` answering with the smallest α·DECAY_FACTORᵏ that brings every probe start home (α: the rate
-        the selection gave it), or
-        the one that brings most home (ties: the smaller). The trained networks are unchanged: only the
+        """``state`` answering with the smallest α·DECAY_FACTORᵏ that brings every probe start home (α: the
+        rate the selection gave it), or the one that brings most home (ties: the smaller). The trained networks are unchanged: only the
         projection is stricter, V̇ ≤ −α'V − βε‖x‖² with α' > α, so the certificate still holds. lasa/Sshape
         seed 0 (0.7.0): 84 % of probes and 83 of 100 protocol starts home at α = 0.25, all at 0.39
         (DTW 76.3 mm against 69.5); trained with α = 0.6 instead, all home at 144 mm."""
@@ -324,10 +323,10 @@ class IL2S(Learner):
             m = best[k]
             by_rate[k] = [scores[m, k]] + [_reproduction_error(self._query_path({**snapshots[m][k], "alpha": np.array(r)}),
                                                                demos) for r in rates[1:]]
-            j = int(np.argmin(np.where(np.isfinite(by_rate[k]), by_rate[k], np.inf)))
-            if j:
-                snapshots[m][k] = {**snapshots[m][k], "alpha": np.array(rates[j])}
-        score = np.where(np.isfinite(by_rate), by_rate, np.inf).min(axis=1)  # each copy at its best rate
+        ranked = np.where(np.isfinite(by_rate), by_rate, np.inf)
+        score, choice = ranked.min(axis=1), ranked.argmin(axis=1)  # each copy at its best rate
+        for k in np.flatnonzero(choice):  # the copies that answer faster than α
+            snapshots[best[k]][k] = {**snapshots[best[k]][k], "alpha": np.array(rates[choice[k]])}
         order = sorted(range(len(plan)), key=lambda k: (score[k], k))
         home = np.full(scores.shape, -1.0)  # the fraction of probe starts brought home; -1: not checked
         mark, kept = best[order[0]], order[0]
