@@ -30,6 +30,9 @@ def bench(learners: list[str], dataset: str, params: dict[str, dict] | None = No
         cls = registry.learners().get(name)
         kw = dict(params.get(name, {}))
         check_params(name, kw)
+        # a learner's one-off costs per process (imports, compilation), paid before its fit is timed, as a
+        # leaderboard worker has paid them in every job after its first (an optional classmethod: IL2S's torch imports)
+        getattr(cls, "warm_up", lambda: None)()
         t0 = time.perf_counter()
         learner = cls(**kw).fit(demos)
         fit_s = time.perf_counter() - t0

@@ -86,6 +86,23 @@ def test_bench_json_reports_the_baseline(cli, toy_dataset):
     assert "cores" in report["machine"]
 
 
+def test_bench_pays_a_learners_warm_up_before_it_times_the_fit(toy_dataset, monkeypatch):
+    import time
+
+    from dsbench.baseline import LinearDS
+    from dsbench.bench import bench
+
+    calls = []
+
+    def warm_up(cls):  # a learner's one-off per-process cost, such as IL2S's torch imports
+        calls.append(cls)
+        time.sleep(0.5)
+
+    monkeypatch.setattr(LinearDS, "warm_up", classmethod(warm_up), raising=False)
+    (row,) = bench(["linear"], str(toy_dataset), calls=1000)["learners"]
+    assert calls == [LinearDS] and 0 < row["fit_s"] < 0.5
+
+
 def test_plugins_command_lists_builtins(cli):
     res = cli("plugins")
     assert res.returncode == 0

@@ -18,7 +18,8 @@ percent. So a fit trains several candidates side by side (``candidates``, both a
 and keeps the one, at the checkpoint, whose rollouts from the demo starts stay closest to the
 demos by DTW (``_reproduction_error``), instead of trusting one draw. The projection holds for
 any decay rate it is evaluated with, so each candidate is also scored at a few faster rates
-α' > α (a stronger certificate) and answers with its best (``decay_rates``).
+α' > α (a stronger certificate) and answers with its best (``decay_rates``). Only the copies that
+score best at the first checkpoint train to the end (``survivors``: successive halving).
 """
 
 from __future__ import annotations
@@ -85,6 +86,8 @@ class IL2S(Learner):
                   second half of training; the best candidate at its best checkpoint is kept,
                   unless its flow strands a start near the demos (``_returns_home``): then the
                   next best that does not
+    survivors     how many copies train on after the first checkpoint: those scoring best there (the
+                  others stay candidates with what they had; 0: every copy trains to the end)
     epochs        passes over the (subsampled) demo points
     lr            Adam learning rate at the start; decays by cosine to lr / 100
     batch_size    demo points per Adam step
@@ -132,6 +135,7 @@ class IL2S(Learner):
         "anchor": '"tangent", "value" (the paper\'s) or "auto" (a candidate with each): how g is anchored at the goal',
         "candidates": "models trained side by side; fit keeps the one reproducing the demos best",
         "checkpoints": "times each candidate is scored over the second half of training",
+        "survivors": "copies trained on after the first checkpoint, those scoring best there (0: all)",
         "epochs": "passes over the (subsampled) demo points",
         "lr": "Adam learning rate at the start (cosine decay to lr / 100)",
         "batch_size": "demo points per Adam step",
@@ -159,6 +163,7 @@ class IL2S(Learner):
         anchor: str = "auto",
         candidates: int = 3,
         checkpoints: int = 4,
+        survivors: int = 3,
         epochs: int = 500,
         lr: float = 3e-3,
         batch_size: int = 256,
@@ -182,6 +187,7 @@ class IL2S(Learner):
         self.anchor = anchor
         self.candidates = candidates
         self.checkpoints = checkpoints
+        self.survivors = survivors
         self.epochs = epochs
         self.lr = lr
         self.batch_size = batch_size
@@ -194,6 +200,15 @@ class IL2S(Learner):
         self.decay_rates = decay_rates
 
     # -- training ---------------------------------------------------------------------------
+    @classmethod
+    def warm_up(cls) -> None:
+        """Pay this process's one-off costs of a first fit, so that timing one measures the fit (``dsbench bench``):
+        importing torch (about 1.6 s here) and torch.optim's first optimiser, which imports torch._dynamo (1.7 s).
+        Left out of the module's imports so that loading a model to query it needs no torch."""
+        import torch
+
+        torch.optim.Adam([torch.zeros(1, requires_grad=True)], fused=True)
+
     def _check_params(self) -> None:
         """Refuse bad values before training (the driver calls this before any job starts)."""
         if self.anchor not in (*ANCHORS, "auto"):
@@ -209,6 +224,8 @@ class IL2S(Learner):
         for name in ("candidates", "checkpoints", "subsample"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if int(self.survivors) < 0:
+            raise ValueError(f"survivors must be >= 0 (0: every copy trains to the end), got {self.survivors}")
         if int(self.decay_rates) < 0:
             raise ValueError(f"decay_rates must be >= 0 (0: the parameter alpha alone), got {self.decay_rates}")
 
@@ -294,15 +311,24 @@ class IL2S(Learner):
             _initialise(model, [i for i, _ in plan], int(self.seed))
             run = _Training(model, X, Y, weight, self)
             bar = tqdm(total=epochs, desc=f"il2s fit ({len(plan)} candidates)", leave=False, disable=None)
-            scores, snapshots = [], []  # per checkpoint: every copy's score and exported state
+            scores, snapshots = [], []  # per checkpoint: every copy's score and exported state (NaN, None: stopped)
             for mark in marks:
                 run.train(mark - run.done, bar)
-                # every copy as it is now, scored by how well its rollouts reproduce the demos
-                exported = [{**_export(model, k, scale), "damping_start": np.array(start),
-                             "beta": np.array(float(self.beta)), "anchor_tangent": np.array(a == "tangent")}
-                            for k, (_, a) in enumerate(plan)]
-                scores.append([_reproduction_error(self._query_path(e), demos) for e in exported])
+                # every training copy as it is now, scored by how well its rollouts reproduce the demos
+                exported = [None] * len(plan)
+                for position, k in enumerate(run.live):
+                    exported[k] = {**_export(model, position, scale), "damping_start": np.array(start),
+                                   "beta": np.array(float(self.beta)), "anchor_tangent": np.array(plan[k][1] == "tangent")}
+                scores.append([np.nan if e is None else _reproduction_error(self._query_path(e), demos) for e in exported])
                 snapshots.append(exported)
+                survivors = int(self.survivors)
+                if len(snapshots) == 1 and 0 < survivors < len(plan) and len(marks) > 1:
+                    # successive halving: a copy far behind at the first checkpoint seldom ends best (of
+                    # 0.8.0's 90 lasa/all fits, 81 kept a copy among the three best there, or that checkpoint
+                    # itself), and a step costs about the copies it carries; the survivors' training is
+                    # bit for bit what it was beside all of them
+                    first = np.where(np.isfinite(scores[0]), scores[0], np.inf)
+                    run.keep(sorted(sorted(range(len(plan)), key=lambda k: (first[k], k))[:survivors]))
             bar.close()
         finally:
             torch.set_num_threads(threads)
@@ -408,7 +434,8 @@ class IL2S(Learner):
 
     @property
     def selection_(self) -> dict[str, np.ndarray]:
-        """The candidates of the fit, per checkpoint epoch and candidate: reproduction error at α (data units),
+        """The candidates of the fit, per checkpoint epoch and candidate: reproduction error at α (data units;
+        since 0.9 NaN after the first checkpoint for a copy that stopped training there, ``survivors``),
         whether they brought the probe starts home (1, 0; -1: not checked), the anchors, and which was kept;
         since 0.8 also the decay rates tried and, per candidate, its best checkpoint's error at each."""
         s = self._state
@@ -438,8 +465,23 @@ class _Training:
         # fused: one kernel for every parameter instead of a dozen small operations each (a fifth of a step)
         self.opt = torch.optim.Adam(model.parameters(), lr=float(params.lr), fused=True)
         self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=steps, eta_min=float(params.lr) / 100)
-        self.history = np.empty((len(model.anchors), int(params.epochs)))  # per copy, mean loss per epoch
+        self.history = np.full((len(model.anchors), int(params.epochs)), np.nan)  # per copy, mean loss per epoch
+        self.live = list(range(len(model.anchors)))  # the copies still training, in the model's order
         self.done = 0
+
+    def keep(self, copies: list[int]) -> None:
+        """Train only ``copies`` (of the original numbering, ascending) from now on: the model and Adam's
+        moments are cut to them, so every later step costs only theirs."""
+        positions = [self.live.index(k) for k in copies]
+        params = list(self.model.parameters())
+        moments = [{name: value for name, value in self.opt.state[p].items()} for p in params]
+        self.model.keep(positions)
+        index = np.asarray(positions)
+        for p, state in zip(params, moments):  # Adam's step count is shared; its moments are per copy
+            for name in ("exp_avg", "exp_avg_sq"):
+                if name in state:
+                    self.opt.state[p][name] = state[name][index].clone()
+        self.live = list(copies)
 
     def train(self, epochs: int, bar) -> None:
         import torch
@@ -458,9 +500,9 @@ class _Training:
                 self.sched.step()
                 model.icnn.project()
                 total += losses.detach().double() * len(idx)
-            self.history[:, self.done] = (total / n).numpy()
+            self.history[self.live, self.done] = (total / n).numpy()
             bar.update()
-            bar.set_postfix(loss=f"{self.history[:, self.done].min():.4g}", refresh=False)
+            bar.set_postfix(loss=f"{np.nanmin(self.history[:, self.done]):.4g}", refresh=False)
             self.done += 1
 
 
@@ -506,7 +548,8 @@ def _returns_home(path, demos) -> float:
     """The fraction of probe starts round the demos that the flow brings home, in the sense of protocol v1.
 
     PROBES starts drawn (fixed seed) from the demos' bounding box enlarged PROBE_BOX times about
-    its centre, rolled out for EXTEND_FACTOR times the longest demo's duration, must all come
+    its centre, as many from the ball of the demos' reach, and (since 0.9) the demos' own first
+    states, rolled out for EXTEND_FACTOR times the longest demo's duration, must all come
     within CONVERGED_FRACTION of the workspace of the goal in every unit group (protocol v2: metres
     and radians each against their own group's workspace, never one size across both). A fit never
     keeps a candidate that reproduces the demos well but strands a start nearby when another one does not.
@@ -526,9 +569,12 @@ def _returns_home(path, demos) -> float:
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         reach = np.linalg.norm(states[:, idx], axis=1).max()
         ball[:, idx] = u * reach * rng.uniform(0, 1, (PROBES, 1)) ** (1 / len(idx))
-    x = np.concatenate([x, ball])
+    # and the demos' starts, each at its own pace, as the protocol checks them first: 0.9.0's lasa/NShape seed 2
+    # brought every box and ball probe home but left the first demo's start 0.734 mm out (tolerance 0.706)
+    steps_of = np.array([(d.t[-1] - d.t[0]) / (len(d) - 1) for d in demos])
+    x = np.concatenate([x, ball, np.stack([d.x[0] for d in demos])])
     # the protocol's horizon in PROBE_STRIDE times fewer, longer Euler steps, stopping once all are home
-    dt = PROBE_STRIDE * float(np.mean([(d.t[-1] - d.t[0]) / (len(d) - 1) for d in demos]))
+    dt = PROBE_STRIDE * np.concatenate([np.full(2 * PROBES, steps_of.mean()), steps_of])[:, None]
     groups = [idx for _, idx in demos.unit_groups]
     tolerances = CONVERGED_FRACTION * np.asarray(demos.group_workspace_sizes())
     steps = -(-EXTEND_FACTOR * max(len(d) for d in demos) // PROBE_STRIDE)

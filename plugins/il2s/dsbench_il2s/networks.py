@@ -167,6 +167,17 @@ class StableDynamics(nn.Module):
         self.register_buffer("tangent", torch.tensor([[a == "tangent"] for a in self.anchors], dtype=torch.get_default_dtype()))
         self.alpha, self.eps, self.d, self.kind, self.beta = alpha, eps, d, kind, beta
 
+    @torch.no_grad()
+    def keep(self, copies) -> None:
+        """Drop every copy but ``copies`` (positions along the copy axis, in order): later products
+        evaluate only these. Each parameter keeps its identity (its data is replaced), so an optimiser
+        holding it goes on; its per-parameter state must be sliced alike (``IL2S._Training.keep``)."""
+        index = torch.as_tensor(list(copies), dtype=torch.long)
+        for p in self.parameters():
+            p.data = p.data[index].clone()
+        self.tangent = self.tangent[index].clone()
+        self.anchors = tuple(self.anchors[int(i)] for i in index)
+
     def _with_goal(self, x: torch.Tensor) -> torch.Tensor:
         """x (n, dim) → (models, n + 1, dim): every copy sees the rows and the goal after them."""
         return torch.cat([x, x.new_zeros(1, x.shape[1])]).expand(len(self.anchors), -1, -1)

@@ -284,7 +284,7 @@ def test_fit_keeps_the_candidate_that_reproduces_the_demos_best(gshape):
     from dsbench_il2s.learner import _reproduction_error
 
     common = dict(epochs=20, subsample=20, seed=3, far_field="free")
-    auto = IL2S(anchor="auto", candidates=2, checkpoints=3, **common).fit(gshape)
+    auto = IL2S(anchor="auto", candidates=2, checkpoints=3, survivors=0, **common).fit(gshape)
     sel = auto.selection_
     scores = sel["reproduction_error"]
     assert list(sel["anchor"]) == ["tangent", "value", "tangent", "value"]
@@ -307,6 +307,26 @@ def test_fit_keeps_the_candidate_that_reproduces_the_demos_best(gshape):
     for bad in (dict(candidates=0), dict(checkpoints=0)):
         with pytest.raises(ValueError, match=next(iter(bad))):
             IL2S(epochs=1, **bad).fit(gshape)
+
+
+def test_only_the_copies_best_at_the_first_checkpoint_train_on_and_train_as_they_would_beside_all(gshape):
+    common = dict(candidates=2, checkpoints=3, epochs=20, subsample=20, seed=3, far_field="free", decay_rates=0)
+    every = IL2S(survivors=0, **common).fit(gshape).selection_["reproduction_error"]
+    cut = IL2S(survivors=2, **common).fit(gshape)
+    scores = cut.selection_["reproduction_error"]
+    assert np.all(np.isfinite(every))
+    # up to the first checkpoint both fits are one; then the two copies that scored best there go on
+    np.testing.assert_array_equal(scores[0], every[0])
+    survivors = np.sort(np.argsort(every[0], kind="stable")[:2])
+    stopped = np.setdiff1d(np.arange(4), survivors)
+    assert np.all(np.isnan(scores[1:, stopped])) and np.all(np.isfinite(scores[1:, survivors]))
+    # each survivor trains on exactly as it would beside all four (the Adam moments were cut with the weights)
+    np.testing.assert_allclose(scores[1:, survivors], every[1:, survivors], rtol=1e-6)  # bit for bit here
+    mark, kept = cut.selection_["kept"]
+    assert mark == 0 or kept in survivors
+    assert np.isfinite(cut.loss_history_).all() and len(cut.loss_history_) == cut.selection_["epochs"][mark]
+    with pytest.raises(ValueError, match="survivors"):
+        IL2S(survivors=-1, epochs=1).fit(gshape)
 
 
 def _copies_best_first(errors: np.ndarray) -> list[tuple[int, int]]:
@@ -480,6 +500,15 @@ def test_returns_home_needs_every_probe_start_within_the_protocol_tolerance(gsha
     assert _returns_home(Flow(-0.05), gshape) < 1.0  # converging, but too slowly for 5x the demo duration
     assert _returns_home(Flow(0.0), gshape) == 0.0
     assert _returns_home(Flow(1.0), gshape) == 0.0
+
+    class StallsAtTheFirstDemoStart(Flow):  # home from everywhere but a small disc round the first demo's start
+        def predict(self, x):
+            stuck = np.linalg.norm(x - next(iter(gshape)).x[0], axis=1) < 1e-3
+            return np.where(stuck[:, None], 0.0, self.rate * x)
+
+    from dsbench_il2s.learner import PROBES
+
+    assert _returns_home(StallsAtTheFirstDemoStart(-1.0), gshape) == pytest.approx(1 - 1 / (2 * PROBES + len(gshape)))
 
 
 def test_reproduction_error_is_the_mean_dtw_of_the_reproductions(gshape):

@@ -4,7 +4,8 @@ A full default fit (about 20-30 s on 2 cores): the certificate alone does not br
 the protocol's horizon, the fitted flow has to, so only a real fit can show it. lasa/Sharpc seed 0 under
 0.5.1 (no near-goal rate β) left 21 of 107 starts 0.66-3 mm short of the goal. lasa/Sshape seed 0 left 17
 of 100 random starts 1.5-13 mm short under 0.7.0 (its flow obeys the certificate at α = 0.25 but decays too
-slowly for the horizon); 0.7.1 answers such a fit with a faster certified decay (``IL2S._faster_decay``).
+slowly for the horizon); 0.7.1 answers such a fit with a faster certified decay (``IL2S._faster_decay``), and
+since 0.9 the probe check that decides it rolls out the demos' own starts too (lasa/NShape seed 2).
 lasa/NShape seed 0 reproduced its demos at 362 mm DTW under 0.7.1: five of its six copies strayed 600-1400 mm
 at α = 0.25, though the tangent copy traces the N at 2α (0.8 scores every copy at faster rates too).
 Training is chaotic across CPU families (the same code gives other bits on another CPU), so a failure
@@ -30,18 +31,22 @@ def test_a_default_fit_brings_every_protocol_start_home(shape, seed):
     assert model.far_field_ == "free"  # no guided second training was needed: the fit is one training long
 
 
-def test_a_fit_that_strands_probes_answers_with_a_faster_certified_decay(tmp_path):
+def test_a_fit_that_leaves_a_demo_start_short_answers_with_a_faster_certified_decay(tmp_path):
     from dsbench.stability import check_certificate
 
-    demos = load_shape("Sshape")
-    model = IL2S(seed=0).fit(demos)
-    # free and guided training both kept a model stranding probe starts: the rate was raised, not retrained
-    assert model.far_field_ == "guided" and model.alpha_ > model.alpha
-    ev = Evaluation(model, demos, seed=0)
+    demos = load_shape("NShape")
+    model = IL2S(seed=2).fit(demos)
+    # with the survivors of 0.9 the kept copy brought every box and ball probe home but left the first demo's
+    # own start 0.734 mm from the goal (tolerance 0.706): the probe check now rolls out the demo starts too,
+    # and the rate was raised past the selection's, not retrained
+    sel = model.selection_
+    mark, kept = sel["kept"]
+    assert model.alpha_ > sel["rates"][np.argmin(sel["rate_error"][kept])] and sel["home"][mark, kept] < 1
+    ev = Evaluation(model, demos, seed=2)
     assert convergence_demos(ev) == 1.0 and convergence_random(ev) == 1.0
     assert check_certificate(model, demos).ok  # V̇ ≤ −α'V − βε‖x‖² with the larger α'
     # the rate is part of the model file: the loaded model answers with it, not with the parameter α
-    loaded = IL2S.load(model.save(tmp_path / "sshape.npz"))
+    loaded = IL2S.load(model.save(tmp_path / "nshape.npz"))
     x = demos.stacked()[0][::50]
     assert loaded.alpha_ == model.alpha_ and (loaded.predict(x) == model.predict(x)).all()
 
