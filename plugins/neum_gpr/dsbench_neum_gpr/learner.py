@@ -38,7 +38,7 @@ class NeumGPR(Learner):
     param_docs = {  # symbols: dsbench_neum_gpr.neum and .gp
         "max_points": "demo points the GP and the energy are fitted on (evenly subsampled)",
         "gp_iters": "optimiser steps of the GP's marginal likelihood",
-        "gp_fit_points": "training points whose marginal likelihood sets the hyperparameters (evenly spaced; 0: all)",
+        "gp_fit_points": "training points per state dimension whose marginal likelihood sets the hyperparameters (evenly spaced; 0: all)",
         "gp_tol": "largest deviation of the sparse GP mean from the exact one (training inputs and "
                   "the random-start box), per RMS demo speed (0: the exact GP on every point)",
         "hidden": "tanh units of the energy function V",
@@ -58,7 +58,7 @@ class NeumGPR(Learner):
         *,
         max_points: int = 1000,
         gp_iters: int = 50,
-        gp_fit_points: int = 500,
+        gp_fit_points: int = 250,
         gp_tol: float = 1e-3,
         hidden: int = 10,
         beta: float = 10.0,
@@ -106,7 +106,10 @@ class NeumGPR(Learner):
         vscale = float(np.sqrt(np.mean(speeds ** 2)))
 
         gx, gy, noisy = gp_training_set(demos, self.max_points, radius, vscale)
-        fx, fy, fnoisy = _thinned(gx, gy, noisy, int(self.gp_fit_points))
+        # per state dimension: each output has d lengthscales to pin down, and with 500 points on the 6-D UR5e
+        # pose sets (0.3.0) the optimum ran off to lengthscales up to 30 and outputscales up to 294, a field
+        # that swept the arm into singularities and the satellite; 2-D LASA keeps 0.3.0's 500 exactly
+        fx, fy, fnoisy = _thinned(gx, gy, noisy, int(self.gp_fit_points) * d)
         hyper = fit_hyperparameters(fx, fy, fnoisy, iters=self.gp_iters, lengthscale=0.2)
         alpha_gp = solve(gx, gy, noisy, hyper)
         if self.gp_tol > 0:  # the same posterior mean on far fewer kernel points (gp.sparse_mean)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from dsbench import rollout
+from dsbench.data import demo_set
 from dsbench.learner import load_model
 from dsbench.stability import sample_box
 from dsbench.testing import check_learner, toy_demos
@@ -143,13 +144,19 @@ def test_hyperparameters_are_fitted_on_an_evenly_thinned_set_with_the_goal(demos
     np.testing.assert_array_equal(fy, gy[rows])
     for count in (0, len(gx), len(gx) + 5):  # 0 or no fewer than the set: all of it
         assert _thinned(gx, gy, noisy, count)[0] is gx
-    # and fit uses it: the model's hyperparameters are those of the thinned set's marginal likelihood
-    model = NeumGPR(**{**FAST, "gp_fit_points": 80}).fit(demos)
+    # and fit uses it, gp_fit_points per state dimension: the model's hyperparameters are those of the
+    # thinned set's marginal likelihood, 40 x 2 points here, and 40 x 3 for the same demos in 3-D
+    model = NeumGPR(**{**FAST, "gp_fit_points": 40}).fit(demos)
     gx, gy, noisy = gp_training_set(demos, model.max_points, model.radius_, model.vscale_)
     hyper = gp.fit_hyperparameters(*_thinned(gx, gy, noisy, 80), iters=FAST["gp_iters"], lengthscale=0.2)
     np.testing.assert_allclose(model.lengthscale_, hyper["lengthscale"])
     full = gp.fit_hyperparameters(gx, gy, noisy, iters=FAST["gp_iters"], lengthscale=0.2)
     assert not np.allclose(model.lengthscale_, full["lengthscale"])
+    lifted = demo_set("toy-3d", [(d.t, np.c_[d.x, 0.3 * d.x[:, 0] * d.x[:, 1]]) for d in demos], goal=np.zeros(3))
+    model = NeumGPR(**{**FAST, "gp_fit_points": 40}).fit(lifted)
+    gx, gy, noisy = gp_training_set(lifted, model.max_points, model.radius_, model.vscale_)
+    hyper = gp.fit_hyperparameters(*_thinned(gx, gy, noisy, 120), iters=FAST["gp_iters"], lengthscale=0.2)
+    np.testing.assert_allclose(model.lengthscale_, hyper["lengthscale"])
 
 
 # -- the sparse GP mean and the compiled single-state path ------------------------------------------
