@@ -195,8 +195,9 @@ def _entries(df: pd.DataFrame) -> pd.DataFrame:
 def summary(df: pd.DataFrame, metrics=DEFAULT_METRICS) -> tuple[pd.DataFrame, dict]:
     """One row per entry: <metric> mean, <metric>_std, <metric>_lo and _hi (the 95% bootstrap interval
     over datasets, NaN when ``intervals`` is off), rank_<metric>, tie_<metric>, mean_rank, jobs, failed,
-    seeds, datasets. ``table.attrs["intervals"]``: whether every ranked entry has ``stats.MIN_DATASETS``
-    datasets, so that intervals and ties are shown."""
+    seeds, datasets, reference, partial, learner, best. ``table.attrs["intervals"]``: whether every ranked
+    entry has ``stats.MIN_DATASETS`` datasets, so that intervals and ties are shown. ``partial`` marks the
+    entries with fewer datasets than that while others have enough: listed, not ranked."""
     check_one_protocol(df)
     df = _entries(df)
     ok = df[df["status"] == "ok"]
@@ -222,6 +223,11 @@ def summary(df: pd.DataFrame, metrics=DEFAULT_METRICS) -> tuple[pd.DataFrame, di
     table["reference"] = table["entry"].map(lambda e: is_reference(learner_of[e]))
     # references (the oracle) are ranked among themselves only: the learners' ranks ignore them
     ranked_rows = ~table["reference"] & (table["jobs"] > table["failed"])
+    # an entry on fewer datasets than a bootstrap needs (a figure's one-shape ablation in the same store) is
+    # listed, not ranked, beside entries that have enough: else it would switch the intervals off for all
+    enough = table["datasets"] >= stats.MIN_DATASETS
+    table["partial"] = ranked_rows & ~enough & bool((ranked_rows & enough).any())
+    ranked_rows &= ~table["partial"]
     intervals = bool(ranked_rows.any()) and int(table.loc[ranked_rows, "datasets"].min()) >= stats.MIN_DATASETS
     for m in metrics:
         higher = getattr(evaluator_of(m), "higher_is_better", False)
@@ -341,8 +347,13 @@ def context_lines(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
                      f"mean over demos and seeds; {stats.N_RESAMPLES:,} resamples, fixed seed. **Ties:** down the table "
                      "by mean, an entry whose interval overlaps that of the best entry of its group shares that rank, "
                      "marked `=`; the first that does not opens the next group.")
+        partial = table.loc[table["partial"], "entry"].tolist()
+        if partial:
+            lines.append(f"**Not ranked:** {', '.join(partial)}: fewer than {stats.MIN_DATASETS} datasets each (an "
+                         "ablation of a few shapes, such as those `dsbench figures` adds to the store), too few for "
+                         "an interval; listed with mean ± std, left out of the ranks, ties and paired test.")
     else:
-        ranked = ~table["reference"] & (table["jobs"] > table["failed"])
+        ranked = ~table["reference"] & ~table["partial"] & (table["jobs"] > table["failed"])
         n = int(table.loc[ranked, "datasets"].min()) if ranked.any() else 0
         lines.append(f"**Intervals:** none: an entry has {n} dataset{'s' * (n != 1)}, and a bootstrap over datasets "
                      f"needs at least {stats.MIN_DATASETS} (over one it means nothing); cells are mean ± std over "
@@ -389,7 +400,8 @@ def render(df: pd.DataFrame, fmt_name: str = "md", metrics=None, detail_metric: 
     for _, r in table.iterrows():
         cells = [cell(r, m) for m in metrics]
         star = " ★" if r["best"] and (table["learner"] == r["learner"]).sum() > 1 else ""
-        ref = " (reference, not ranked)" if r["reference"] else ""
+        ref = (" (reference, not ranked)" if r["reference"]
+               else f" ({r['datasets']} dataset{'s' * (r['datasets'] != 1)}, not ranked)" if r["partial"] else "")
         body.append([f"**{r['entry']}**{star}{ref}", fmt(r["mean_rank"]), f"{r['jobs'] - r['failed']}/{r['jobs']}",
                      str(r["seeds"]), *cells])
     main_header = ["learner", "mean rank", "ok jobs", "seeds", *head]

@@ -112,3 +112,22 @@ def test_few_datasets_get_no_interval_and_say_why(results):
     md = render(results, "md", metrics=("dtw",))
     assert "**Intervals:** none: an entry has 1 dataset, and a bootstrap" in md and "Paired test" not in md
     assert "**Split:** 2 datasets, not a registered split." in md
+
+
+def test_an_entry_on_one_shape_beside_full_entries_is_listed_not_ranked():
+    # what `dsbench figures` leaves in results/lasa: an ablation on one shape beside the full entries
+    df = six_shapes(gap=0.5)
+    df = pd.concat([df, pd.DataFrame([row("a", "lasa/GShape", [0.1, 0.1], 1.0, params='{"k": 2}')])],
+                   ignore_index=True)
+    table, _ = summary(df, metrics=("dtw",))
+    t = table.set_index("entry")
+    assert table.attrs["intervals"]  # the full entries keep their intervals and ties
+    assert t.loc["a[k=2]", "partial"] and np.isnan(t.loc["a[k=2]", "rank_dtw"]) and np.isnan(t.loc["a[k=2]", "mean_rank"])
+    assert (t.loc["a", "rank_dtw"], t.loc["b", "rank_dtw"], t.loc["c", "rank_dtw"]) == (1, 1, 3)
+    assert t.loc["a", "best"] and not t.loc["a[k=2]", "best"]  # its low mean does not make it a's best set
+    md = render(df, "md", metrics=("dtw",))
+    assert "| **a[k=2]** (1 dataset, not ranked) |" in md and "**Not ranked:** a[k=2]: fewer than 5" in md
+    assert "a vs b on 6 datasets" in md  # the paired test is of the ranked top two
+    # with no entry on enough datasets, nothing is set apart: all ranked by mean, no intervals
+    few = summary(df[df["dataset"].isin(["lasa/GShape", "lasa/PShape"])], metrics=("dtw",))[0].set_index("entry")
+    assert not few["partial"].any() and few.loc["a[k=2]", "rank_dtw"] == 1
