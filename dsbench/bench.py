@@ -8,6 +8,7 @@ import numpy as np
 
 from dsbench import provenance, registry
 from dsbench.evaluation import batch_throughput, single_state_us
+from dsbench.executors import warm_up_learner
 from dsbench.runner import check_params, load_dataset
 
 
@@ -30,9 +31,7 @@ def bench(learners: list[str], dataset: str, params: dict[str, dict] | None = No
         cls = registry.learners().get(name)
         kw = dict(params.get(name, {}))
         check_params(name, kw)
-        # a learner's one-off costs per process (imports, compilation), paid before its fit is timed, as a
-        # leaderboard worker has paid them in every job after its first (an optional classmethod: IL2S's torch imports)
-        getattr(cls, "warm_up", lambda: None)()
+        warm_up_learner(name)  # its one-off costs per process, paid before the fit is timed, as in every executor
         t0 = time.perf_counter()
         learner = cls(**kw).fit(demos)
         fit_s = time.perf_counter() - t0

@@ -106,3 +106,21 @@ def test_local_worker_killed_mid_job_is_run_again(plugin_env, tmp_path, toy_data
     assert summary.ok == 2 and summary.failed == 0
     assert len(os.listdir(pid_dir)) >= 2  # a second worker took the killed job
     assert sorted(store.load()["seed"]) == [0, 1]
+
+
+@pytest.mark.parametrize("executor", ["local", "inline"])
+def test_a_learners_warm_up_is_paid_once_per_process_and_never_timed(plugin_env, tmp_path, toy_dataset, monkeypatch,
+                                                                     executor):
+    from dsbench.executors import make_executor
+
+    marks = tmp_path / "warm"
+    marks.mkdir()
+    monkeypatch.setenv("THROWAWAY_WARM_UP", str(marks))  # Decay.warm_up sleeps 1 s and logs its pid
+    monkeypatch.setattr("dsbench.executors._warm", set())  # the inline executor's process is this one
+    jobs = make_jobs(["decay"], [str(toy_dataset)], [0, 1, 2])
+    store = ResultsStore(tmp_path / "r")
+    summary = run_jobs(jobs, store, executor=make_executor(executor, workers=1), timeout=300, progress=False)
+    assert summary.ok == 3
+    logs = [p.read_text() for p in marks.iterdir()]
+    assert logs == ["warm\n"]  # one process, one warm-up for its three jobs
+    assert (store.load()["fit_s"] < 0.5).all()  # the first job's fit does not carry the 1 s

@@ -26,6 +26,13 @@ class Decay(Learner):
         self.rate = rate
         self.seed = seed
 
+    @classmethod
+    def warm_up(cls):
+        if os.environ.get("THROWAWAY_WARM_UP"):  # a one-off cost per process (heavy imports), logged per pid
+            with open(os.path.join(os.environ["THROWAWAY_WARM_UP"], str(os.getpid())), "a") as f:
+                f.write("warm\\n")
+            time.sleep(1.0)
+
     def fit(self, demos):
         self.dim_ = demos.dim
         if os.environ.get("THROWAWAY_PID_DIR"):  # lets a test find and kill the worker mid-job

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict
 
+from dsbench.executors import warm_up_learner
 from dsbench.worker import execute
 
 
@@ -19,6 +20,7 @@ class InlineExecutor:
         return len(self._done)
 
     def submit(self, job, timeout: float) -> None:
+        warm_up_learner(job.learner)
         t0 = time.monotonic()
         self._done.append((job, execute(asdict(job)), time.monotonic() - t0))
 

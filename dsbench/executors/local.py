@@ -9,6 +9,7 @@ import time
 from dataclasses import asdict
 
 from dsbench.errors import DsbenchError
+from dsbench.executors import warm_up_learner
 from dsbench.worker import execute, warm_up
 
 STARTUP_TIMEOUT = 300.0  # imports and numba compilation of a fresh worker, not charged to a job
@@ -21,6 +22,7 @@ def _serve(conn) -> None:
         job = conn.recv()
         if job is None:
             return
+        warm_up_learner(job["learner"])
         conn.send(execute(job))
 
 

@@ -13,11 +13,13 @@ from dataclasses import asdict
 
 from dsbench import provenance
 from dsbench.errors import DsbenchError
+from dsbench.executors import warm_up_learner
 from dsbench.worker import execute, warm_up
 
 
 def _remote_execute(job: dict) -> dict:
     warm_up()
+    warm_up_learner(job["learner"])
     result = execute(job)
     result["machine"] = provenance.machine()
     return result
