@@ -128,6 +128,9 @@ def test_an_entry_on_one_shape_beside_full_entries_is_listed_not_ranked():
     md = render(df, "md", metrics=("dtw",))
     assert "| **a[k=2]** (1 dataset, not ranked) |" in md and "**Not ranked:** a[k=2]: fewer than 5" in md
     assert "a vs b on 6 datasets" in md  # the paired test is of the ranked top two
+    from dsbench.report.page import tables_page
+
+    assert "1 dataset, not ranked</span>" in tables_page(df, metrics=("dtw",))
     # with no entry on enough datasets, nothing is set apart: all ranked by mean, no intervals
     few = summary(df[df["dataset"].isin(["lasa/GShape", "lasa/PShape"])], metrics=("dtw",))[0].set_index("entry")
     assert not few["partial"].any() and few.loc["a[k=2]", "rank_dtw"] == 1
