@@ -8,7 +8,7 @@ import numpy as np
 
 from dsbench import provenance, registry
 from dsbench.evaluation import batch_throughput, single_state_us
-from dsbench.executors import warm_up_learner
+from dsbench.executors.warm import warm_up_learner
 from dsbench.runner import check_params, load_dataset
 
 

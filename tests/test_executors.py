@@ -116,7 +116,7 @@ def test_a_learners_warm_up_is_paid_once_per_process_and_never_timed(plugin_env,
     marks = tmp_path / "warm"
     marks.mkdir()
     monkeypatch.setenv("THROWAWAY_WARM_UP", str(marks))  # Decay.warm_up sleeps 1 s and logs its pid
-    monkeypatch.setattr("dsbench.executors._warm", set())  # the inline executor's process is this one
+    monkeypatch.setattr("dsbench.executors.warm._warm", set())  # the inline executor's process is this one
     jobs = make_jobs(["decay"], [str(toy_dataset)], [0, 1, 2])
     store = ResultsStore(tmp_path / "r")
     summary = run_jobs(jobs, store, executor=make_executor(executor, workers=1), timeout=300, progress=False)

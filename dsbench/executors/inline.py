@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict
 
-from dsbench.executors import warm_up_learner
+from dsbench.executors.warm import warm_up_learner
 from dsbench.worker import execute
 
 

@@ -9,7 +9,7 @@ import time
 from dataclasses import asdict
 
 from dsbench.errors import DsbenchError
-from dsbench.executors import warm_up_learner
+from dsbench.executors.warm import warm_up_learner
 from dsbench.worker import execute, warm_up
 
 STARTUP_TIMEOUT = 300.0  # imports and numba compilation of a fresh worker, not charged to a job

@@ -13,7 +13,7 @@ from dataclasses import asdict
 
 from dsbench import provenance
 from dsbench.errors import DsbenchError
-from dsbench.executors import warm_up_learner
+from dsbench.executors.warm import warm_up_learner
 from dsbench.worker import execute, warm_up
 
 
