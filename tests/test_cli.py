@@ -99,6 +99,7 @@ def test_bench_pays_a_learners_warm_up_before_it_times_the_fit(toy_dataset, monk
         time.sleep(0.5)
 
     monkeypatch.setattr(LinearDS, "warm_up", classmethod(warm_up), raising=False)
+    monkeypatch.setattr("dsbench.executors.warm._warm", set())  # warm-ups are once per process: none paid yet
     (row,) = bench(["linear"], str(toy_dataset), calls=1000)["learners"]
     assert calls == [LinearDS] and 0 < row["fit_s"] < 0.5
 
