@@ -353,7 +353,7 @@ def context_lines(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
                          "ablation of a few shapes, such as those `dsbench figures` adds to the store), too few for "
                          "an interval; listed with mean ± std, left out of the ranks, ties and paired test.")
     else:
-        ranked = ~table["reference"] & ~table["partial"] & (table["jobs"] > table["failed"])
+        ranked = ~table["reference"] & (table["jobs"] > table["failed"])  # no partial entries without intervals
         n = int(table.loc[ranked, "datasets"].min()) if ranked.any() else 0
         lines.append(f"**Intervals:** none: an entry has {n} dataset{'s' * (n != 1)}, and a bootstrap over datasets "
                      f"needs at least {stats.MIN_DATASETS} (over one it means nothing); cells are mean ± std over "
