@@ -339,7 +339,7 @@ def context_lines(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
     if split is not None:
         lines.append(f"**Split:** `{split}`, {len(datasets)} datasets" + (f": {SPLITS[split]}." if split in SPLITS else "."))
     else:
-        lines.append(f"**Split:** {len(datasets)} dataset{'s' * (len(datasets) != 1)}, not a registered split.")
+        lines.append(f"**Split:** {n_datasets(len(datasets))}, not a registered split.")
     lines.append(_seeds_line(ok))
     if table.attrs.get("intervals"):
         lines.append(f"**Intervals:** [low, high] is the {stats.CONFIDENCE:.0%} percentile bootstrap interval of the mean "
@@ -355,10 +355,15 @@ def context_lines(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
     else:
         ranked = ~table["reference"] & (table["jobs"] > table["failed"])  # no partial entries without intervals
         n = int(table.loc[ranked, "datasets"].min()) if ranked.any() else 0
-        lines.append(f"**Intervals:** none: an entry has {n} dataset{'s' * (n != 1)}, and a bootstrap over datasets "
+        lines.append(f"**Intervals:** none: an entry has {n_datasets(n)}, and a bootstrap over datasets "
                      f"needs at least {stats.MIN_DATASETS} (over one it means nothing); cells are mean ± std over "
                      "demos and seeds, and only equal values tie.")
     return lines
+
+
+def n_datasets(n: int) -> str:
+    """ "1 dataset", "6 datasets": the count every table line and badge writes."""
+    return f"{int(n)} dataset{'s' * (int(n) != 1)}"
 
 
 def _seeds_line(ok: pd.DataFrame) -> str:
@@ -368,7 +373,7 @@ def _seeds_line(ok: pd.DataFrame) -> str:
         seeds = per_dataset.iloc[0] if len(per_dataset) else ()
         return f"**Seeds:** {len(seeds)} ({', '.join(map(str, seeds))}) per dataset."
     groups = sorted(per_dataset.groupby(per_dataset).groups.items(), key=lambda kv: (-len(kv[0]), kv[0]))
-    parts = [f"{len(seeds)} ({', '.join(map(str, seeds))}) on {len(names)} dataset{'s' * (len(names) != 1)}"
+    parts = [f"{len(seeds)} ({', '.join(map(str, seeds))}) on {n_datasets(len(names))}"
              + (f" ({', '.join(sorted(names))})" if len(names) <= 6 else "") for seeds, names in groups]
     return ("**Seeds:** not the same on every dataset: " + "; ".join(parts)
             + ". Each dataset counts once in the intervals, whatever its number of seeds.")
@@ -401,7 +406,7 @@ def render(df: pd.DataFrame, fmt_name: str = "md", metrics=None, detail_metric: 
         cells = [cell(r, m) for m in metrics]
         star = " ★" if r["best"] and (table["learner"] == r["learner"]).sum() > 1 else ""
         ref = (" (reference, not ranked)" if r["reference"]
-               else f" ({r['datasets']} dataset{'s' * (r['datasets'] != 1)}, not ranked)" if r["partial"] else "")
+               else f" ({n_datasets(r['datasets'])}, not ranked)" if r["partial"] else "")
         body.append([f"**{r['entry']}**{star}{ref}", fmt(r["mean_rank"]), f"{r['jobs'] - r['failed']}/{r['jobs']}",
                      str(r["seeds"]), *cells])
     main_header = ["learner", "mean rank", "ok jobs", "seeds", *head]

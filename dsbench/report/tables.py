@@ -16,7 +16,7 @@ import pandas as pd
 
 from dsbench import leaderboard
 from dsbench.files import json_text
-from dsbench.leaderboard import evaluator_of, fmt
+from dsbench.leaderboard import evaluator_of, fmt, n_datasets
 
 
 def esc(text) -> str:
@@ -109,7 +109,7 @@ def leaderboard_table(table: pd.DataFrame, units: dict, metrics: list[str]) -> s
             badges += ' <span class="tag ref" title="a reference that proves the tasks solvable: never ranked">reference</span>'
         if r.get("partial", False):
             badges += (' <span class="tag ref" title="fewer datasets than an interval needs: listed, not ranked">'
-                       f'{int(r["datasets"])} dataset{"s" * (int(r["datasets"]) != 1)}, not ranked</span>')
+                       f'{n_datasets(r["datasets"])}, not ranked</span>')
         cells = [td(str(pos), pos, "num pos"),
                  td(f'<span class="entry">{esc(r["entry"])}</span>{badges}', r["entry"], "name"),
                  td(fmt(r["mean_rank"]), r["mean_rank"], "num"),
