@@ -196,29 +196,17 @@ def cmd_run(args) -> int:
 def cmd_leaderboard(args) -> int:
     from dsbench import provenance
     from dsbench.files import atomic_write
-    from dsbench.leaderboard import render
-    from dsbench.results import ResultsStore
+    from dsbench.leaderboard import latest, load_rows, render
     from dsbench.runner import short_dataset_name
 
-    df = ResultsStore(args.results).load()
-    if args.dataset:
-        from dsbench.runner import expand_datasets
-
-        wanted = set(expand_datasets(args.dataset))
-        df = df[df["dataset"].isin(wanted)]
-        if df.empty:
-            raise DsbenchError(f"no results for {', '.join(args.dataset)} in {args.results}")
-    if args.protocol:
-        from dsbench.leaderboard import protocol_family
-
-        df = df[df["protocol"].map(protocol_family) == args.protocol]
-        if df.empty:
-            raise DsbenchError(f"no rows of protocol {args.protocol} in {args.results}")
+    df, notes = load_rows(args.results, args.dataset, args.protocol)
     metrics = args.metric or None
     command = "dsbench " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    header = [f"Made by `{command}` from {df['key'].nunique()} jobs; {provenance.now()}; protocol {df['protocol'].iloc[0]}.",
-              f"Datasets: {', '.join(sorted(df['dataset'].map(short_dataset_name).unique()))}.",
-              f"Machines: {'; '.join(sorted(df['machine'].unique()))}. Revisions: {', '.join(sorted(df['git'].unique()))}."]
+    shown = latest(df)  # the rows the table is made of: reruns supersede older rows
+    header = [f"Made by `{command}` from {len(shown)} jobs; {provenance.now()}; protocol {df['protocol'].iloc[0]}.",
+              f"Datasets: {', '.join(sorted(shown['dataset'].map(short_dataset_name).unique()))}.",
+              f"Machines: {'; '.join(sorted(shown['machine'].unique()))}. Revisions: {', '.join(sorted(shown['git'].unique()))}.",
+              *notes]
     kwargs = {"metrics": metrics} if metrics else {}
     if args.format == "html":  # the report's tables (sortable, styled), without its pictures
         from dsbench.report.page import tables_page

@@ -25,6 +25,10 @@ TASK_METRICS = ("task_success", "task_time", "task_pos_err", "task_rot_err", "ta
                 "fit_s", "infer_us")
 #: the columns of the outcome table, in order (dsbench.ur5e.tasks.OUTCOMES)
 OUTCOME_COLUMNS = ("success", "collision", "guard_stop", "joint_limit", "timeout", "error")
+#: why a row would not be served to a run here (:func:`staleness`); "" means it would
+STALE_REASONS = {"code": "code that has since changed", "versions": "plugin versions since changed",
+                 "data": "data that has since changed"}
+UNCHECKED = "unchecked"
 #: what the header says about a registered split (docs/protocol.md, *Splits*)
 SPLITS = {
     "lasa/heldout": "the held-out shapes, on which no default and no model selection was chosen",
@@ -146,6 +150,91 @@ def _pooled(rows: pd.DataFrame, metric: str, per_demo: bool) -> tuple[float, flo
         return float("nan"), float("nan")
     vals = vals[~np.isnan(vals)]
     return float(np.mean(vals)), float(np.std(vals))
+
+
+def staleness(df: pd.DataFrame) -> pd.Series:
+    """Per row, why a ``dsbench run`` here would not serve it from the cache: ``"code"`` (the learner's, dsbench's
+    or an evaluator's source differs from what made it), ``"versions"``, ``"data"`` (the dataset's files changed),
+    or ``""`` when it would. ``"unchecked"`` where this checkout cannot tell: the learner is not installed, the
+    dataset cannot be loaded, or the row records no code or data hash."""
+    from dsbench import registry
+    from dsbench.provenance import demos_fingerprint
+    from dsbench.runner import learner_code, learner_versions, load_dataset
+
+    installed = registry.learners()
+    learners: dict[str, tuple[dict, dict] | None] = {}
+    datasets: dict[str, str | None] = {}
+
+    def now_code(name):
+        if name not in learners:
+            learners[name] = (learner_code(name), learner_versions(name)) if name in installed else None
+        return learners[name]
+
+    def now_data(name):
+        if name not in datasets:
+            try:
+                datasets[name] = demos_fingerprint(load_dataset(name))
+            except Exception:  # a path since removed, a dataset no longer registered
+                datasets[name] = None
+        return datasets[name]
+
+    def column(name):
+        return df[name] if name in df.columns else pd.Series([""] * len(df), index=df.index)
+
+    reasons = []
+    for learner, code, versions, dataset, data in zip(df["learner"], column("code"), column("versions"),
+                                                      df["dataset"], column("data_hash")):
+        code = json.loads(code) if isinstance(code, str) and code else {}
+        current = now_code(str(learner))
+        if current is None or not code:
+            reasons.append(UNCHECKED)
+        elif code != current[0]:
+            reasons.append("code")
+        elif json.loads(versions or "{}") != current[1]:
+            reasons.append("versions")
+        else:
+            now = now_data(str(dataset)) if data else None
+            reasons.append(UNCHECKED if now is None else "data" if data != now else "")
+    return pd.Series(reasons, index=df.index, dtype=object)
+
+
+def load_rows(results, datasets=None, protocol=None) -> tuple[pd.DataFrame, list[str]]:
+    """The rows a table is made from: the store's, narrowed to ``datasets`` and the ``protocol`` family, less
+    the rows a run here would not serve from the cache (code, plugin versions or data changed since), so a
+    table never mixes in results of code that has since changed. Returns them and the sentences that say what
+    was left out or could not be checked, for the table's header."""
+    from dsbench.results import ResultsStore
+    from dsbench.runner import expand_datasets
+
+    df = ResultsStore(results).load()
+    if datasets:
+        wanted = set(expand_datasets(datasets))
+        df = df[df["dataset"].isin(wanted)]
+        if df.empty:
+            raise DsbenchError(f"no results for {', '.join(datasets)} in {results}")
+    if protocol:
+        df = df[df["protocol"].map(protocol_family) == protocol]
+        if df.empty:
+            raise DsbenchError(f"no rows of protocol {protocol} in {results}")
+    why = staleness(df)
+    stale = why.isin(list(STALE_REASONS))
+    notes = []
+    if stale.any():
+        parts = [f"{n} of {STALE_REASONS[r]} ({_by_learner(df[why == r])})" for r, n in why[stale].value_counts().items()]
+        notes.append(f"Left out {int(stale.sum())} stale rows of {results}: " + "; ".join(parts)
+                     + ". `dsbench run` with the same arguments makes them again.")
+    if (why == UNCHECKED).any():
+        notes.append(f"{int((why == UNCHECKED).sum())} rows could not be checked against the code here "
+                     f"({_by_learner(df[why == UNCHECKED])}: learner not installed, dataset not loadable, or no "
+                     "code or data hash recorded); they are shown.")
+    if stale.all():
+        raise DsbenchError(f"every row in {results} was made by code, plugin versions or data that have since "
+                           f"changed ({_by_learner(df)}); run `dsbench run` again to make them with the code here")
+    return df[~stale], notes
+
+
+def _by_learner(rows: pd.DataFrame) -> str:
+    return ", ".join(f"{learner} {n}" for learner, n in rows["learner"].value_counts().sort_index().items())
 
 
 def latest(df: pd.DataFrame) -> pd.DataFrame:

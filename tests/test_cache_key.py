@@ -5,7 +5,7 @@ version strings alone, and never on how a path was spelled."""
 import pandas as pd
 
 from dsbench import provenance
-from dsbench.leaderboard import render
+from dsbench.leaderboard import fmt, render
 from dsbench.results import ResultsStore
 
 from throwaway import PLUGIN_SOURCE, make_package
@@ -25,6 +25,16 @@ def test_a_plugin_edited_without_a_version_bump_is_run_again(cli, tmp_path, toy_
     assert "1 ok, 0 failed, 0 already done" in edited.stdout, edited.stderr
     rows = ResultsStore(results).load()
     assert len(rows) == 2 and rows["code"].nunique() == 2 and rows["versions"].nunique() == 1
+    # the table shows the new row only, and says the old one was left out
+    board = cli("leaderboard", "--results", results, "-m", "dtw", env=env)
+    assert board.returncode == 0, board.stderr
+    assert "from 1 jobs" in board.stdout and "Left out 1 stale rows" in board.stdout and "(decay 1)" in board.stdout
+    old_dtw, new_dtw = (fmt(v) for v in rows.sort_values("date")["dtw"])
+    assert old_dtw != new_dtw and f"| toy | {new_dtw} ±" in board.stdout and f"| toy | {old_dtw} ±" not in board.stdout
+    # edited once more and not rerun: no row is current, so there is no table to make
+    make_package(site, source=PLUGIN_SOURCE.replace("return -self.rate * self", "return -3.0 * self.rate * self"))
+    none = cli("leaderboard", "--results", results, env=env)
+    assert none.returncode == 2 and "every row in" in none.stderr and "Traceback" not in none.stderr, none.stderr
 
 
 def test_package_hash_follows_the_source_files(tmp_path, monkeypatch):

@@ -6,6 +6,7 @@ TCP paths; bad input is one line, exit status 2, nothing half-written. (In a bro
 import html
 import json
 import re
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -151,6 +152,27 @@ def test_the_header_says_where_the_numbers_come_from(lasa):
     assert f"dsbench {__version__}" in head and "clf_gmr" in head  # versions of the rows and of the plugins
     for value in (df["git"].iloc[0], df["machine"].iloc[0], df["protocol"].iloc[0], df["date"].iloc[0][:10]):
         assert value in head
+
+
+def test_rows_of_code_that_has_since_changed_stay_out_and_the_header_says_so(lasa, tmp_path, capsys):
+    store, _, _ = lasa
+    copy = tmp_path / "results"
+    shutil.copytree(store, copy)
+    df = ResultsStore(copy).load()
+    linear = df[df["learner"] == "linear"].iloc[0].to_dict()
+    values = json.loads(linear["values"])
+    values["dtw"] = [98765.4] * len(values["dtw"])
+    stale = {**linear, "key": "stale-linear", "code": json.dumps({"dsbench": "0123456789abcdef"}), "dtw": 98765.4,
+             "values": json.dumps(values), "date": "2099-01-01T00:00:00+00:00"}  # newer: it would supersede the row
+    ResultsStore(copy).write_row(stale)
+    out = tmp_path / "site"
+    assert run(capsys, "report", "--results", copy, "-o", out, "-j", "1", "-q", "--no-fields").returncode == 0
+    page = html.unescape((out / "index.html").read_text())
+    head = page.split("</header>")[0]
+    assert "cache check" in head and "Left out 1 stale rows" in head and "(linear 1)" in head
+    assert "boom 1: learner not installed" in head.replace("(", "")  # boom's plugin is gone: shown, not checked
+    board = table_body(page, "leaderboard-table")
+    assert leaderboard.fmt(linear["dtw"]) in board and "98765" not in board
 
 
 def test_every_link_resolves_offline_and_every_picture_decodes(lasa):

@@ -24,7 +24,6 @@ from dsbench.errors import DsbenchError
 from dsbench.files import _umask
 from dsbench.report import assets as assets_mod
 from dsbench.report.assets import Asset
-from dsbench.results import ResultsStore
 
 MARKER = ".dsbench-report"  # in every report folder: what may be replaced by a rebuild
 
@@ -71,23 +70,6 @@ def check_results(results) -> None:
         raise DsbenchError(f"--results {results} is a file; pass the results folder that `dsbench run` wrote")
     if not any((root / "rows").glob("*.parquet")):
         raise DsbenchError(f"no results in {results} (no rows/*.parquet: run `dsbench run --results {results}` first)")
-
-
-def load_rows(results, datasets=None, protocol=None) -> pd.DataFrame:
-    from dsbench.runner import expand_datasets
-
-    check_results(results)
-    df = ResultsStore(Path(results)).load()
-    if datasets:
-        wanted = set(expand_datasets(datasets))
-        df = df[df["dataset"].isin(wanted)]
-        if df.empty:
-            raise DsbenchError(f"no results for {', '.join(datasets)} in {results}")
-    if protocol:
-        df = df[df["protocol"].map(leaderboard.protocol_family) == protocol]
-        if df.empty:
-            raise DsbenchError(f"no rows of protocol {protocol} in {results}")
-    return df
 
 
 def newest_rows(df: pd.DataFrame) -> pd.DataFrame:
@@ -220,7 +202,7 @@ def _build(results, out: Path, t0: float, pool, *, command, datasets, protocol, 
            log) -> ReportInfo:
     from dsbench.report.page import render_page
 
-    df = load_rows(results, datasets, protocol)
+    df, notes = leaderboard.load_rows(results, datasets, protocol)
     store_root = Path(results).resolve()
     metrics = list(leaderboard.default_metrics(df))
     table, units = leaderboard.summary(df, metrics)  # refuses a store mixing protocols, as the leaderboard does
@@ -238,7 +220,7 @@ def _build(results, out: Path, t0: float, pool, *, command, datasets, protocol, 
         page = render_page(df=df, rows=rows, table=table, units=units, metrics=metrics, entries=entries,
                            chosen=chosen, field_assets=field_assets, path_assets=path_assets, drawn=drawn,
                            out=out.resolve(), store_root=store_root, results_arg=str(results), command=command,
-                           folder=tmp, sim=sim, fields=fields)
+                           folder=tmp, sim=sim, fields=fields, notes=notes)
         (tmp / "index.html").write_text(page, encoding="utf-8")
         (tmp / MARKER).write_text("made by dsbench report; a rebuild replaces this folder\n")
         os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp made it private (dsbench.files._umask: the umask, read safely)

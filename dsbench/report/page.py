@@ -44,8 +44,9 @@ def _installed_plugins() -> str:
     return ", ".join(f"{i.name} {i.version}" for i in plugin_infos().values() if not i.builtin) or "none"
 
 
-def header(df: pd.DataFrame, rows: pd.DataFrame, *, command: str, results_arg: str) -> str:
-    """Where every number comes from: the command, versions, revisions, machines, protocol, dates."""
+def header(df: pd.DataFrame, rows: pd.DataFrame, *, command: str, results_arg: str, notes=()) -> str:
+    """Where every number comes from: the command, versions, revisions, machines, protocol, dates, and
+    ``notes`` on the stale rows left out (:func:`dsbench.leaderboard.load_rows`)."""
     versions = _versions(df)
     made_with = "; ".join(f"{d} {', '.join(v)}" for d, v in versions.items()) or "unknown"
     dates = sorted(d for d in df["date"].dropna().astype(str) if d)
@@ -63,6 +64,7 @@ def header(df: pd.DataFrame, rows: pd.DataFrame, *, command: str, results_arg: s
         ("protocol", ", ".join(f'<a href="#protocol">{esc(p)}</a>' for p in sorted(df["protocol"].dropna().astype(str).unique()))),
         ("dates", f"rows written {esc(span)}; report made {esc(provenance.now())}"),
         ("report by", f"dsbench {esc(__version__)}; plugins installed: {esc(_installed_plugins())}"),
+        *(("cache check", inline_md(n)) for n in notes),
     ]
     dl = "".join(f"<dt>{k}</dt><dd>{v}</dd>" for k, v in items)
     return f'<dl class="prov">{dl}</dl>'
@@ -253,7 +255,8 @@ def tables_page(df: pd.DataFrame, *, metrics=None, detail_metric: str | None = N
 
 
 def render_page(*, df, rows, table, units, metrics, entries, chosen, field_assets, path_assets, drawn, out: Path,
-                store_root: Path, results_arg: str, command: str, folder: Path, sim: bool, fields: bool) -> str:
+                store_root: Path, results_arg: str, command: str, folder: Path, sim: bool, fields: bool,
+                notes: list[str] = ()) -> str:
     metrics = [m for m in metrics if m in table.columns]
     detail = leaderboard.default_detail(df)
     unit = units.get(detail, "")
@@ -302,4 +305,4 @@ def render_page(*, df, rows, table, units, metrics, entries, chosen, field_asset
     title = f"dsbench report: {results_arg}"
     footer = (f"Made by <code>{esc(command)}</code> with dsbench {esc(__version__)}. The page works offline: its style "
               "and script are inline, its pictures in <code>img/</code> beside it.")
-    return document(title, header(df, rows, command=command, results_arg=results_arg), sections, footer)
+    return document(title, header(df, rows, command=command, results_arg=results_arg, notes=notes), sections, footer)

@@ -10,10 +10,11 @@ choice is always made on the store's rows: for a file ``leaderboards/NAME.csv`` 
 The task ``ur5e/grasp`` covers the rows of the datasets ``ur5e/grasp`` and ``ur5e/grasp-pose`` (a
 dataset name ending in ``-pose`` alone covers itself). The best row has the best value of the
 metric (default ``task_success``; the evaluator's ``higher_is_better`` decides the direction),
-ties broken by ``task_time`` then ``task_pos_err`` (lower is better). Reference policies that are
-not learned and must never drive an arm (a learner class with ``hardware = False``, like the UR5e
-``oracle`` that knows the simulated scene) are listed in leaderboards but never picked, and
-:func:`refuse_reference` refuses their model files given with ``-m``.
+ties broken by ``task_time`` then ``task_pos_err`` (lower is better). Rows a run here would not
+serve from the cache (their learner's code, the plugin versions or the data changed since) are
+never picked. Reference policies that are not learned and must never drive an arm (a learner
+class with ``hardware = False``, like the UR5e ``oracle`` that knows the simulated scene) are
+listed in leaderboards but never picked, and :func:`refuse_reference` refuses their model files given with ``-m``.
 """
 
 from __future__ import annotations
@@ -86,6 +87,7 @@ def task_datasets(task: str) -> list[str]:
 
 def pick_best(leaderboard, task: str, metric: str | None = None) -> Choice:
     from dsbench import registry
+    from dsbench.leaderboard import STALE_REASONS, staleness
     from dsbench.results import ResultsStore
 
     root = results_folder(leaderboard)
@@ -94,6 +96,13 @@ def pick_best(leaderboard, task: str, metric: str | None = None) -> Choice:
     if ok.empty:
         raise DsbenchError(f"no successful results for task {task!r} in {root} (datasets there: "
                            f"{', '.join(sorted(df['dataset'].unique()))})")
+    # a row of code that has since changed scored another policy than the one its learner now is: never pick it
+    why = staleness(ok)
+    stale = why.isin(list(STALE_REASONS))
+    if stale.all():
+        raise DsbenchError(f"every result for task {task!r} in {root} was made by code, plugin versions or data that "
+                           f"have since changed; run `dsbench run` for it again before picking a model for the arm")
+    ok = ok[~stale]
     metric = metric or DEFAULT_METRIC
     if metric not in ok.columns:
         have = sorted(c for c in ok.columns if f"{c}_std" in ok.columns)

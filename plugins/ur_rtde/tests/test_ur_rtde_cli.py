@@ -16,6 +16,7 @@ from dsbench.errors import DsbenchError
 from dsbench.pose import PosePolicy
 from dsbench.results import ResultsStore
 from dsbench.robot import rotations
+from dsbench.runner import make_jobs
 from dsbench_ur_rtde.envelope import Box, Envelope
 from dsbench_ur_rtde.selection import pick_best, results_folder
 from dsbench_ur_rtde.session import run_session
@@ -45,7 +46,9 @@ def store(tmp_path, docking_model):
     rows = [("a", "linear", "{}", "ur5e/docking-pose", 0.75, 3.0), ("b", "linear", '{"margin": 0.01}', "ur5e/docking", 1.0, 4.0),
             ("c", "linear", "{}", "ur5e/docking", 1.0, 3.5), ("d", "linear", "{}", "ur5e/grasp", 1.0, 1.0)]
     for key, learner, params, dataset, success, tt in rows:
+        job = make_jobs([learner], [dataset], [0])[0]  # the code, versions and data hash a run here records
         rs.write_row({"key": key, "learner": learner, "params": params, "dataset": dataset, "seed": 0, "status": "ok",
+                      "code": json.dumps(job.code), "versions": json.dumps(job.versions), "data_hash": job.data_hash,
                       "model": pose_model if dataset.endswith("-pose") else position_model, "task_success": success, "task_success_std": 0.0, "task_time": tt,
                       "task_time_std": 0.0, "task_pos_err": 0.001, "task_pos_err_std": 0.0})
     board = tmp_path / "leaderboards" / "ur5e.csv"
@@ -70,6 +73,21 @@ def test_pick_best_from_a_store_or_a_leaderboard_file_beside_it(store):
         other = board.parent.parent / "elsewhere.csv"
         other.write_text("x\n")
         results_folder(other)
+
+
+def test_pick_best_never_picks_a_row_of_code_that_has_since_changed(store):
+    root, _ = store
+    rs = ResultsStore(root)
+    fresh = rs.load().set_index("key").loc["c"].to_dict()
+    assert pick_best(root, "ur5e/docking", "task_time").value == 3.0  # docking-pose's row
+    # the same job made by other code, faster than every current row: an old policy, not today's linear
+    rs.write_row({**fresh, "key": "old", "code": json.dumps({"dsbench": "0123456789abcdef"}), "task_time": 1.0})
+    rs.write_row({**fresh, "key": "old-data", "data_hash": "0" * 16, "task_time": 0.5})  # the data changed since
+    assert pick_best(root, "ur5e/docking", "task_time").value == 3.0
+    for key in ("a", "b", "c"):
+        (root / "rows" / f"{key}.parquet").unlink()
+    with pytest.raises(DsbenchError, match="every result for task 'ur5e/docking' .* since changed"):
+        pick_best(root, "ur5e/docking")
 
 
 def test_hardware_run_on_the_sim_backend_from_a_leaderboard(store, tmp_path, capsys):
