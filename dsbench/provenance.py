@@ -117,15 +117,46 @@ def git_revision() -> str:
 
 @functools.lru_cache(maxsize=None)
 def machine() -> str:
-    cpu = platform.processor() or platform.machine()
+    """This machine in a line: host, CPU, cores, Python, and what picks the numeric code paths.
+
+    The CPU's family, model and widest vector instructions (AVX-512, AVX2), and the kernels OpenBLAS chose
+    for it, decide the last digits of BLAS products and compiled loops: the same code on the same data
+    gives bit-identical rows on one machine, and may differ in those digits (a sensitive fit more) on
+    another whose model name, as a VM reports it ("AMD EPYC"), reads the same."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+        text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        pass
-    return f"{platform.node()} | {cpu} | {os.cpu_count()} cores | Python {platform.python_version()}"
+        text = ""
+    line = f"{platform.node()} | {cpu_line(text, platform.processor() or platform.machine())} | {os.cpu_count()} cores"
+    line += f" | Python {platform.python_version()}"
+    blas = _openblas_kernels()
+    return line + (f" | OpenBLAS {blas}" if blas else "")
+
+
+def cpu_line(cpuinfo: str, fallback: str) -> str:
+    """The first processor of a /proc/cpuinfo text: "model name (family F model M, AVX-512|AVX2)"."""
+    info = {}
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        info.setdefault(key.strip(), value.strip())
+        if key.strip() == "flags":  # the first processor's block is enough
+            break
+    flags = set(info.get("flags", "").split())
+    detail = [f"family {info['cpu family']} model {info['model']}"] if "cpu family" in info and "model" in info else []
+    detail += ["AVX-512"] if "avx512f" in flags else ["AVX2"] if "avx2" in flags else []
+    cpu = info.get("model name", fallback)
+    return f"{cpu} ({', '.join(detail)})" if detail else cpu
+
+
+def _openblas_kernels() -> str | None:
+    """The kernel family OpenBLAS picked at load time (numpy's, scipy's), e.g. "Haswell"; None if unknown."""
+    try:
+        import numpy  # noqa: F401  (threadpoolctl lists only libraries already loaded)
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        return None
+    found = sorted({i.get("architecture") for i in threadpool_info() if i.get("internal_api") == "openblas"} - {None})
+    return "/".join(found) or None
 
 
 def now() -> str:

@@ -106,3 +106,15 @@ def test_in_process_runner_matches_the_protocol(tmp_path, toy_dataset):
     # ... while a cosmetic edit that leaves the data as it was is not
     (toy_dataset / "demo0.csv").write_text((toy_dataset / "demo0.csv").read_text().replace("t,x0,x1", "t, x0, x1"))
     assert make_jobs(["linear"], [str(toy_dataset)], [0])[0].key == changed
+
+
+def test_the_machine_line_tells_apart_cpus_that_a_vm_names_alike():
+    from dsbench.provenance import cpu_line, machine
+
+    zen3 = "processor\t: 0\ncpu family\t: 25\nmodel\t\t: 1\nmodel name\t: AMD EPYC\nflags\t\t: fpu sse2 avx avx2 fma\n"
+    zen4 = zen3.replace("model\t\t: 1", "model\t\t: 17").replace("avx2 fma", "avx2 fma avx512f avx512bw")
+    assert cpu_line(zen3, "x86_64") == "AMD EPYC (family 25 model 1, AVX2)"
+    assert cpu_line(zen4, "x86_64") == "AMD EPYC (family 25 model 17, AVX-512)"
+    assert cpu_line("", "aarch64") == "aarch64"  # no /proc/cpuinfo fields: the platform's name
+    line = machine()
+    assert " cores | Python " in line and "OpenBLAS " in line  # numpy is loaded here: its kernels are named
