@@ -221,16 +221,20 @@ def load_rows(results, datasets=None, protocol=None) -> tuple[pd.DataFrame, list
     notes = []
     if stale.any():
         parts = [f"{n} of {STALE_REASONS[r]} ({_by_learner(df[why == r])})" for r, n in why[stale].value_counts().items()]
-        notes.append(f"Left out {int(stale.sum())} stale rows of {results}: " + "; ".join(parts)
+        notes.append(f"Left out {_rows(int(stale.sum()), 'stale row')} of {results}: " + "; ".join(parts)
                      + ". `dsbench run` with the same arguments makes them again.")
     if (why == UNCHECKED).any():
-        notes.append(f"{int((why == UNCHECKED).sum())} rows could not be checked against the code here "
+        notes.append(f"{_rows(int((why == UNCHECKED).sum()), 'row')} could not be checked against the code here "
                      f"({_by_learner(df[why == UNCHECKED])}: learner not installed, dataset not loadable, or no "
                      "code or data hash recorded); they are shown.")
     if stale.all():
         raise DsbenchError(f"every row in {results} was made by code, plugin versions or data that have since "
                            f"changed ({_by_learner(df)}); run `dsbench run` again to make them with the code here")
     return df[~stale], notes
+
+
+def _rows(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 def _by_learner(rows: pd.DataFrame) -> str:

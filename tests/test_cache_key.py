@@ -28,7 +28,7 @@ def test_a_plugin_edited_without_a_version_bump_is_run_again(cli, tmp_path, toy_
     # the table shows the new row only, and says the old one was left out
     board = cli("leaderboard", "--results", results, "-m", "dtw", env=env)
     assert board.returncode == 0, board.stderr
-    assert "from 1 jobs" in board.stdout and "Left out 1 stale rows" in board.stdout and "(decay 1)" in board.stdout
+    assert "from 1 jobs" in board.stdout and "Left out 1 stale row of" in board.stdout and "(decay 1)" in board.stdout
     old_dtw, new_dtw = (fmt(v) for v in rows.sort_values("date")["dtw"])
     assert old_dtw != new_dtw and f"| toy | {new_dtw} ±" in board.stdout and f"| toy | {old_dtw} ±" not in board.stdout
     # edited once more and not rerun: no row is current, so there is no table to make

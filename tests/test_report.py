@@ -169,7 +169,7 @@ def test_rows_of_code_that_has_since_changed_stay_out_and_the_header_says_so(las
     assert run(capsys, "report", "--results", copy, "-o", out, "-j", "1", "-q", "--no-fields").returncode == 0
     page = html.unescape((out / "index.html").read_text())
     head = page.split("</header>")[0]
-    assert "cache check" in head and "Left out 1 stale rows" in head and "(linear 1)" in head
+    assert "cache check" in head and "Left out 1 stale row of" in head and "(linear 1)" in head
     assert "boom 1: learner not installed" in head.replace("(", "")  # boom's plugin is gone: shown, not checked
     board = table_body(page, "leaderboard-table")
     assert leaderboard.fmt(linear["dtw"]) in board and "98765" not in board
