@@ -19,7 +19,7 @@ and keeps the one, at the checkpoint, whose rollouts from the demo starts stay c
 demos by DTW (``_reproduction_error``), instead of trusting one draw. The projection holds for
 any decay rate it is evaluated with, so each candidate is also scored at a few faster rates
 α' > α (a stronger certificate) and answers with its best (``decay_rates``). Only the copies that
-score best at the first checkpoint train to the end (``survivors``: successive halving).
+score best at mid-training train to the end (``survivors``, ``halving``: successive halving).
 """
 
 from __future__ import annotations
@@ -86,8 +86,11 @@ class IL2S(Learner):
                   second half of training; the best candidate at its best checkpoint is kept,
                   unless its flow strands a start near the demos (``_returns_home``): then the
                   next best that does not
-    survivors     how many copies train on after the first checkpoint: those scoring best there (the
-                  others stay candidates with what they had; 0: every copy trains to the end)
+    survivors     how many copies train on after the halving: those scoring best there (the others stop,
+                  and stay candidates with the checkpoints they reached; 0: every copy trains to the end)
+    halving       when the copies are cut to the survivors, as a fraction of the epochs (0.5: at epoch 250
+                  of 500, before the first checkpoint), ranked by their reproductions' DTW at the better
+                  of α and 2α (α alone if ``decay_rates`` < 2)
     epochs        passes over the (subsampled) demo points
     lr            Adam learning rate at the start; decays by cosine to lr / 100
     batch_size    demo points per Adam step
@@ -135,7 +138,8 @@ class IL2S(Learner):
         "anchor": '"tangent", "value" (the paper\'s) or "auto" (a candidate with each): how g is anchored at the goal',
         "candidates": "models trained side by side; fit keeps the one reproducing the demos best",
         "checkpoints": "times each candidate is scored over the second half of training",
-        "survivors": "copies trained on after the first checkpoint, those scoring best there (0: all)",
+        "survivors": "copies trained on after the halving, those scoring best there (0: all)",
+        "halving": "when copies are cut to the survivors, as a fraction of the epochs",
         "epochs": "passes over the (subsampled) demo points",
         "lr": "Adam learning rate at the start (cosine decay to lr / 100)",
         "batch_size": "demo points per Adam step",
@@ -163,7 +167,8 @@ class IL2S(Learner):
         anchor: str = "auto",
         candidates: int = 3,
         checkpoints: int = 4,
-        survivors: int = 3,
+        survivors: int = 2,
+        halving: float = 0.5,
         epochs: int = 500,
         lr: float = 3e-3,
         batch_size: int = 256,
@@ -188,6 +193,7 @@ class IL2S(Learner):
         self.candidates = candidates
         self.checkpoints = checkpoints
         self.survivors = survivors
+        self.halving = halving
         self.epochs = epochs
         self.lr = lr
         self.batch_size = batch_size
@@ -208,6 +214,11 @@ class IL2S(Learner):
         import torch
 
         torch.optim.Adam([torch.zeros(1, requires_grad=True)], fused=True)
+        # and the query path's compiled kernels, loaded from numba's cache (0.6-0.8 s), which a fit's selection
+        # calls first: a model of one unit per network has their types (the layers are packed in one vector)
+        tiny = {"fc_layers": np.array(1), "fc0_w": np.eye(2), "fc0_b": np.zeros(2), "icnn_widths": np.array([1]),
+                "icnn_W": np.ones((2, 2)), "icnn_b": np.zeros(2), "icnn_U0": np.ones((1, 1)), "scale": np.ones(2)}
+        QueryPath(tiny, alpha=0.25, eps=0.01, d=0.1, kind="smooth_relu").predict(np.ones((1, 2)))
 
     def _check_params(self) -> None:
         """Refuse bad values before training (the driver calls this before any job starts)."""
@@ -226,6 +237,8 @@ class IL2S(Learner):
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
         if int(self.survivors) < 0:
             raise ValueError(f"survivors must be >= 0 (0: every copy trains to the end), got {self.survivors}")
+        if not 0.0 < float(self.halving) <= 1.0:
+            raise ValueError(f"halving must be a fraction of the epochs in (0, 1], got {self.halving}")
         if int(self.decay_rates) < 0:
             raise ValueError(f"decay_rates must be >= 0 (0: the parameter alpha alone), got {self.decay_rates}")
 
@@ -267,11 +280,15 @@ class IL2S(Learner):
         seed 0 (0.7.0): 84 % of probes and 83 of 100 protocol starts home at α = 0.25, all at 0.39
         (DTW 76.3 mm against 69.5); trained with α = 0.6 instead, all home at 144 mm."""
         alpha = self._rate(state)
-        best_home, best_alpha = _home_of(state), alpha
-        if alpha > 0:
+        # checked at the protocol's own time step, not the selection's PROBE_STRIDE times longer one: where V has
+        # a sharp valley the long steps chatter across it and stall, and no faster rate looks better (lasa/BendedLine
+        # seed 2 under a training variant: at the long step every rate up to 1.25⁴α left 2-3 % of the probes short,
+        # and 4 of 100 protocol starts stalled 14 mm from the goal; at the protocol's step 1.25³α brought all home)
+        best_home, best_alpha = _returns_home(self._query_path(state), demos, stride=1), alpha
+        if alpha > 0 and best_home < 1.0:
             for k in range(1, DECAY_STEPS + 1):
                 trial = alpha * DECAY_FACTOR ** k
-                home = _returns_home(self._query_path({**state, "alpha": np.array(trial)}), demos)
+                home = _returns_home(self._query_path({**state, "alpha": np.array(trial)}), demos, stride=1)
                 if home > best_home:
                     best_home, best_alpha = home, trial
                 if home == 1.0:
@@ -312,23 +329,34 @@ class IL2S(Learner):
             run = _Training(model, X, Y, weight, self)
             bar = tqdm(total=epochs, desc=f"il2s fit ({len(plan)} candidates)", leave=False, disable=None)
             scores, snapshots = [], []  # per checkpoint: every copy's score and exported state (NaN, None: stopped)
-            for mark in marks:
-                run.train(mark - run.done, bar)
+            survivors, cut = int(self.survivors), max(1, round(epochs * float(self.halving)))
+            halving = None  # the epoch of the halving and every copy's score there, once it happened
+            for event in sorted({*marks, cut} if 0 < survivors < len(plan) and cut < marks[-1] else marks):
+                run.train(event - run.done, bar)
                 # every training copy as it is now, scored by how well its rollouts reproduce the demos
                 exported = [None] * len(plan)
                 for position, k in enumerate(run.live):
                     exported[k] = {**_export(model, position, scale), "damping_start": np.array(start),
                                    "beta": np.array(float(self.beta)), "anchor_tangent": np.array(plan[k][1] == "tangent")}
-                scores.append([np.nan if e is None else _reproduction_error(self._query_path(e), demos) for e in exported])
-                snapshots.append(exported)
-                survivors = int(self.survivors)
-                if len(snapshots) == 1 and 0 < survivors < len(plan) and len(marks) > 1:
-                    # successive halving: a copy far behind at the first checkpoint seldom ends best (of
-                    # 0.8.0's 90 lasa/all fits, 81 kept a copy among the three best there, or that checkpoint
-                    # itself), and a step costs about the copies it carries; the survivors' training is
-                    # bit for bit what it was beside all of them
-                    first = np.where(np.isfinite(scores[0]), scores[0], np.inf)
-                    run.keep(sorted(sorted(range(len(plan)), key=lambda k: (first[k], k))[:survivors]))
+                now = [np.nan if e is None else _reproduction_error(self._query_path(e), demos) for e in exported]
+                if event in marks:
+                    scores.append(now)
+                    snapshots.append(exported)
+                if event == cut and halving is None:
+                    # successive halving: a copy behind at mid-training seldom ends best, and a step costs about
+                    # the copies it carries. Each copy is ranked at the better of α and 2α, as the selection ranks
+                    # copies at their best rate: of 0.9.0's lasa/NShape, Multi_Models_3, Sine, Sshape, Worm and
+                    # Zshape seed 0 fits, the kept copy ranked among the two best at epoch 250 at α in 4, at the
+                    # better of α and 2α in all 6 (NShape's strays at α and traces the N at 2α). The survivors train
+                    # on as beside all of them, up to rounding (a copy's products round by where it sits in the
+                    # batch); the others stop, candidates with the checkpoints they reached
+                    if int(self.decay_rates) >= 2:
+                        now = [v if e is None else min(v, _reproduction_error(
+                            self._query_path({**e, "alpha": np.array(2.0 * float(self.alpha))}), demos))
+                            for v, e in zip(now, exported)]
+                    ranked = np.where(np.isfinite(now), now, np.inf)
+                    run.keep(sorted(sorted(range(len(plan)), key=lambda k: (ranked[k], k))[:survivors]))
+                    halving = (event, now)
             bar.close()
         finally:
             torch.set_num_threads(threads)
@@ -347,6 +375,9 @@ class IL2S(Learner):
         by_rate = np.empty((len(plan), len(rates)))  # copy, rate: the score of its best checkpoint
         for k in range(len(plan)):
             m = best[k]
+            if snapshots[m][k] is None:  # stopped at the halving, before the first checkpoint: no candidate
+                by_rate[k] = np.nan
+                continue
             by_rate[k] = [scores[m, k]] + [_reproduction_error(self._query_path({**snapshots[m][k], "alpha": np.array(r)}),
                                                                demos) for r in rates[1:]]
         ranked = np.where(np.isfinite(by_rate), by_rate, np.inf)
@@ -369,7 +400,10 @@ class IL2S(Learner):
         selection = {"selection_scores": scores, "selection_epochs": np.array(marks), "selection_home": home,
                      "selection_tangent": np.array([a == "tangent" for _, a in plan]),
                      "selection_kept": np.array([mark, kept]), "selection_rates": rates,
-                     "selection_rate_scores": by_rate}
+                     "selection_rate_scores": by_rate,
+                     # where the copies were cut to the survivors, and their scores there (NaN: no halving)
+                     "selection_halving": np.array(np.nan if halving is None else halving[0], float),
+                     "selection_halving_scores": np.array(np.full(len(plan), np.nan) if halving is None else halving[1])}
         # the loss history up to the kept checkpoint (later epochs only appended to it)
         return {**snapshots[mark][kept], **selection}, run.history[kept, : marks[mark]].copy()
 
@@ -435,9 +469,10 @@ class IL2S(Learner):
     @property
     def selection_(self) -> dict[str, np.ndarray]:
         """The candidates of the fit, per checkpoint epoch and candidate: reproduction error at α (data units;
-        since 0.9 NaN after the first checkpoint for a copy that stopped training there, ``survivors``),
+        since 0.9 NaN at the checkpoints after a copy stopped training, ``survivors``),
         whether they brought the probe starts home (1, 0; -1: not checked), the anchors, and which was kept;
-        since 0.8 also the decay rates tried and, per candidate, its best checkpoint's error at each."""
+        since 0.8 also the decay rates tried and, per candidate, its best checkpoint's error at each; since 0.10
+        the halving's epoch and every copy's error there (``halving``; NaN where no halving happened)."""
         s = self._state
         if "selection_scores" not in s:  # files before 0.4 trained one model
             return {}
@@ -446,6 +481,8 @@ class IL2S(Learner):
                "anchor": np.where(s["selection_tangent"], "tangent", "value"), "kept": (mark, kept)}
         if "selection_rates" in s:
             out.update(rates=s["selection_rates"], rate_error=s["selection_rate_scores"])
+        if "selection_halving" in s:
+            out.update(halving_epoch=float(s["selection_halving"]), halving_error=s["selection_halving_scores"])
         return out
 
 
@@ -544,7 +581,7 @@ def _checkpoints(epochs: int, count: int) -> list[int]:
     return marks if epochs > 0 else [0]
 
 
-def _returns_home(path, demos) -> float:
+def _returns_home(path, demos, stride: int = PROBE_STRIDE) -> float:
     """The fraction of probe starts round the demos that the flow brings home, in the sense of protocol v1.
 
     PROBES starts drawn (fixed seed) from the demos' bounding box enlarged PROBE_BOX times about
@@ -573,11 +610,11 @@ def _returns_home(path, demos) -> float:
     # brought every box and ball probe home but left the first demo's start 0.734 mm out (tolerance 0.706)
     steps_of = np.array([(d.t[-1] - d.t[0]) / (len(d) - 1) for d in demos])
     x = np.concatenate([x, ball, np.stack([d.x[0] for d in demos])])
-    # the protocol's horizon in PROBE_STRIDE times fewer, longer Euler steps, stopping once all are home
-    dt = PROBE_STRIDE * np.concatenate([np.full(2 * PROBES, steps_of.mean()), steps_of])[:, None]
+    # the protocol's horizon in ``stride`` times fewer, longer Euler steps, stopping once all are home
+    dt = stride * np.concatenate([np.full(2 * PROBES, steps_of.mean()), steps_of])[:, None]
     groups = [idx for _, idx in demos.unit_groups]
     tolerances = CONVERGED_FRACTION * np.asarray(demos.group_workspace_sizes())
-    steps = -(-EXTEND_FACTOR * max(len(d) for d in demos) // PROBE_STRIDE)
+    steps = -(-EXTEND_FACTOR * max(len(d) for d in demos) // stride)
 
     def home(x) -> np.ndarray:  # per start: every unit group within its tolerance (NaN: not home)
         return np.all([np.linalg.norm(x[:, idx], axis=1) <= tol for idx, tol in zip(groups, tolerances)], axis=0)

@@ -309,24 +309,36 @@ def test_fit_keeps_the_candidate_that_reproduces_the_demos_best(gshape):
             IL2S(epochs=1, **bad).fit(gshape)
 
 
-def test_only_the_copies_best_at_the_first_checkpoint_train_on_and_train_as_they_would_beside_all(gshape):
+def test_only_the_copies_best_at_the_halving_train_on_and_train_as_they_would_beside_all(gshape):
     common = dict(candidates=2, checkpoints=3, epochs=20, subsample=20, seed=3, far_field="free", decay_rates=0)
-    every = IL2S(survivors=0, **common).fit(gshape).selection_["reproduction_error"]
-    cut = IL2S(survivors=2, **common).fit(gshape)
-    scores = cut.selection_["reproduction_error"]
+    every = IL2S(survivors=0, **common).fit(gshape).selection_["reproduction_error"]  # checkpoints 13, 17, 20
     assert np.all(np.isfinite(every))
-    # up to the first checkpoint both fits are one; then the two copies that scored best there go on
+    # halved at the first checkpoint (0.9's): up to it both fits are one; then the two best there go on
+    at_mark = IL2S(survivors=2, halving=0.65, **common).fit(gshape)
+    scores = at_mark.selection_["reproduction_error"]
     np.testing.assert_array_equal(scores[0], every[0])
     survivors = np.sort(np.argsort(every[0], kind="stable")[:2])
     stopped = np.setdiff1d(np.arange(4), survivors)
     assert np.all(np.isnan(scores[1:, stopped])) and np.all(np.isfinite(scores[1:, survivors]))
-    # each survivor trains on exactly as it would beside all four (the Adam moments were cut with the weights)
-    np.testing.assert_allclose(scores[1:, survivors], every[1:, survivors], rtol=1e-6)  # bit for bit here
-    mark, kept = cut.selection_["kept"]
+    # each survivor trains on as it would beside all four (the Adam moments were cut with the weights)
+    np.testing.assert_allclose(scores[1:, survivors], every[1:, survivors], rtol=1e-6)
+    mark, kept = at_mark.selection_["kept"]
     assert mark == 0 or kept in survivors
-    assert np.isfinite(cut.loss_history_).all() and len(cut.loss_history_) == cut.selection_["epochs"][mark]
+    # halved before the first checkpoint (the default, 0.5: epoch 10 of 20): the copies are scored there and the
+    # two best go on; the others reached no checkpoint, so they are no candidates
+    early = IL2S(survivors=2, **common).fit(gshape).selection_
+    assert early["halving_epoch"] == 10 and np.all(np.isfinite(early["halving_error"]))
+    survivors = np.sort(np.argsort(early["halving_error"], kind="stable")[:2])
+    stopped = np.setdiff1d(np.arange(4), survivors)
+    assert np.all(np.isnan(early["reproduction_error"][:, stopped]))
+    np.testing.assert_allclose(early["reproduction_error"][:, survivors], every[:, survivors], rtol=1e-3)
+    assert early["kept"][1] in survivors
+    assert np.isnan(IL2S(survivors=0, **common).fit(gshape).selection_["halving_epoch"])  # no halving
     with pytest.raises(ValueError, match="survivors"):
         IL2S(survivors=-1, epochs=1).fit(gshape)
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="halving"):
+            IL2S(halving=bad, epochs=1).fit(gshape)
 
 
 def _copies_best_first(errors: np.ndarray) -> list[tuple[int, int]]:
@@ -347,7 +359,7 @@ def test_fit_passes_over_a_candidate_that_strands_a_probe_start(gshape, monkeypa
         return float(len(calls) > 1)
 
     monkeypatch.setattr(module, "_returns_home", first_fails)
-    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free").fit(gshape)
+    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free", survivors=0).fit(gshape)
     sel = model.selection_
     ranked = _copies_best_first(sel["reproduction_error"])
     assert len(calls) == 2 and sel["kept"] == ranked[1]
@@ -355,14 +367,14 @@ def test_fit_passes_over_a_candidate_that_strands_a_probe_start(gshape, monkeypa
 
     calls.clear()
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: float(bool(calls.append(path))))
-    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free").fit(gshape)
+    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free", survivors=0).fit(gshape)
     # none brings a probe home: the best is kept, after one check per copy (its best checkpoint)
     assert model.selection_["kept"] == ranked[0] and len(calls) == 4
 
     # none brings every probe home: the one that brings most home is kept, however it scored
     fractions = iter([0.5, 0.9, 0.7, 0.2])
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: next(fractions))
-    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free").fit(gshape)
+    model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free", survivors=0).fit(gshape)
     assert model.selection_["kept"] == ranked[1] and model.selection_["home"][ranked[1]] == 0.9
 
 
@@ -375,16 +387,19 @@ def test_a_fit_still_stranding_probes_answers_with_the_smallest_faster_decay_tha
     import dsbench_il2s.learner as module
     from dsbench_il2s.inference import _ALPHA
 
-    rates = []
+    rates, strides = [], []
 
-    def home(path, demos):  # probes come home once the projection's rate reaches 0.6 (0.25 x 1.25^4 = 0.61)
+    def home(path, demos, stride=module.PROBE_STRIDE):  # probes come home once the rate reaches 0.6 (0.25 x 1.25^4)
         rates.append(float(path.params[_ALPHA]))
+        strides.append(stride)
         return 1.0 if rates[-1] >= 0.6 else 0.5
 
     monkeypatch.setattr(module, "_returns_home", home)
     alone = dict(candidates=1, checkpoints=1, epochs=8, subsample=20, seed=4, far_field="free", decay_rates=0)
     model = IL2S(**alone).fit(gshape)
-    assert rates == pytest.approx([0.25] + [0.25 * 1.25 ** k for k in range(1, 5)])  # selection, then k = 1 ... 4
+    # the selection's check, the same rate again at the protocol's step, then k = 1 ... 4 at that step
+    assert rates == pytest.approx([0.25, 0.25] + [0.25 * 1.25 ** k for k in range(1, 5)])
+    assert strides == [module.PROBE_STRIDE] + [1] * 5
     assert model.alpha == 0.25 and model.alpha_ == pytest.approx(0.25 * 1.25 ** 4)
     assert float(model._path.params[_ALPHA]) == model.alpha_  # the rate the model answers with
     x = gshape.stacked()[0][::40]
@@ -393,10 +408,10 @@ def test_a_fit_still_stranding_probes_answers_with_the_smallest_faster_decay_tha
     assert np.all(np.einsum("ij,ij->i", grad, model.predict(x)) <= -model.alpha_ * v + 1e-9)
 
     rates.clear()
-    monkeypatch.setattr(module, "_returns_home", lambda path, demos: rates.append(1) or 0.5)
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos, stride=4: rates.append(1) or 0.5)
     model = IL2S(**alone).fit(gshape)
     # no rate brings more home: the parameter stays, after DECAY_STEPS tries
-    assert len(rates) == 1 + module.DECAY_STEPS and model.alpha_ == model.alpha
+    assert len(rates) == 2 + module.DECAY_STEPS and model.alpha_ == model.alpha
 
 
 def test_each_copy_answers_with_the_decay_rate_whose_reproductions_stray_least(gshape, monkeypatch):
@@ -449,7 +464,7 @@ def test_a_copy_far_worse_than_the_best_is_not_kept_for_bringing_more_probes_hom
     monkeypatch.setattr(module.IL2S, "_faster_decay", _selection_only)
     calls = []
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: 0.5 if not calls.append(path) else 0)
-    common = dict(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free")
+    common = dict(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free", survivors=0)
     model = IL2S(slack=0.0, **common).fit(gshape)
     ranked = _copies_best_first(model.selection_["reproduction_error"])
     assert len(calls) == 1 and model.selection_["kept"] == ranked[0] and model.selection_["home"][ranked[0]] == 0.5
