@@ -412,6 +412,11 @@ def test_a_fit_still_stranding_probes_answers_with_the_smallest_faster_decay_tha
     model = IL2S(**alone).fit(gshape)
     # no rate brings more home: the parameter stays, after DECAY_STEPS tries
     assert len(rates) == 2 + module.DECAY_STEPS and model.alpha_ == model.alpha
+    # the long steps strand a probe that the protocol's step brings home: the rate stays, after one check
+    rates.clear()
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos, stride=4: rates.append(stride) or float(stride == 1))
+    model = IL2S(**alone).fit(gshape)
+    assert rates == [module.PROBE_STRIDE, 1] and model.alpha_ == model.alpha
 
 
 def test_each_copy_answers_with_the_decay_rate_whose_reproductions_stray_least(gshape, monkeypatch):
@@ -557,3 +562,24 @@ def test_bad_values_are_refused_before_training():
         with pytest.raises(DsbenchError, match=next(iter(bad))):
             IL2S.validate_params(bad)
     IL2S.validate_params({"anchor": "value", "candidates": 2})
+
+
+def test_warm_up_loads_the_query_kernels_that_a_fit_then_calls_without_compiling_again():
+    import subprocess
+    import sys
+
+    script = (
+        "import numpy as np\n"
+        "from dsbench.lasa import load_shape\n"
+        "from dsbench_il2s import inference\n"
+        "from dsbench_il2s.learner import IL2S\n"
+        "assert not inference._predict.signatures\n"
+        "IL2S.warm_up()\n"
+        "after = len(inference._predict.signatures)\n"
+        "model = IL2S(candidates=1, checkpoints=1, epochs=2, subsample=20, far_field='free').fit(load_shape('GShape'))\n"
+        "model.predict(np.ones((1, 2)))\n"
+        "print(after, len(inference._predict.signatures))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["1", "1"]  # one signature, the warm-up's: the fit and the query reuse it

@@ -5,7 +5,8 @@ the protocol's horizon, the fitted flow has to, so only a real fit can show it. 
 0.5.1 (no near-goal rate β) left 21 of 107 starts 0.66-3 mm short of the goal. lasa/Sshape seed 0 left 17
 of 100 random starts 1.5-13 mm short under 0.7.0 (its flow obeys the certificate at α = 0.25 but decays too
 slowly for the horizon); 0.7.1 answers such a fit with a faster certified decay (``IL2S._faster_decay``), and
-since 0.9 the probe check that decides it rolls out the demos' own starts too (lasa/NShape seed 2).
+since 0.9 the probe check that decides it rolls out the demos' own starts too (lasa/NShape seed 2), and
+since 0.10 it is decided at the protocol's own time step.
 lasa/NShape seed 0 reproduced its demos at 362 mm DTW under 0.7.1: five of its six copies strayed 600-1400 mm
 at α = 0.25, though the tangent copy traces the N at 2α (0.8 scores every copy at faster rates too).
 Training is chaotic across CPU families (the same code gives other bits on another CPU), so a failure
@@ -31,20 +32,18 @@ def test_a_default_fit_brings_every_protocol_start_home(shape, seed):
     assert model.far_field_ == "free"  # no guided second training was needed: the fit is one training long
 
 
-def test_a_fit_that_leaves_a_demo_start_short_answers_with_a_faster_certified_decay(tmp_path):
+def test_a_fit_that_once_left_a_demo_start_short_brings_every_start_home_and_keeps_its_rate_in_its_file(tmp_path):
     from dsbench.stability import check_certificate
 
     demos = load_shape("NShape")
     model = IL2S(seed=2).fit(demos)
     # with the survivors of 0.9 the kept copy brought every box and ball probe home but left the first demo's
-    # own start 0.734 mm from the goal (tolerance 0.706): the probe check now rolls out the demo starts too,
-    # and the rate was raised past the selection's, not retrained
-    sel = model.selection_
-    mark, kept = sel["kept"]
-    assert model.alpha_ > sel["rates"][np.argmin(sel["rate_error"][kept])] and sel["home"][mark, kept] < 1
+    # own start 0.734 mm from the goal (tolerance 0.706): the probe check rolls out the demo starts too, and
+    # 0.9.0 raised the rate past the selection's; 0.10's halving keeps a copy that brings them all home
     ev = Evaluation(model, demos, seed=2)
     assert convergence_demos(ev) == 1.0 and convergence_random(ev) == 1.0
-    assert check_certificate(model, demos).ok  # V̇ ≤ −α'V − βε‖x‖² with the larger α'
+    assert check_certificate(model, demos).ok  # V̇ ≤ −α'V − βε‖x‖² with the rate it answers with
+    assert model.alpha_ > model.alpha  # a faster rate than the parameter (the selection's 2α here)
     # the rate is part of the model file: the loaded model answers with it, not with the parameter α
     loaded = IL2S.load(model.save(tmp_path / "nshape.npz"))
     x = demos.stacked()[0][::50]
@@ -58,13 +57,13 @@ def test_a_copy_that_strays_at_alpha_is_kept_at_the_faster_rate_that_reproduces_
     model = IL2S(seed=0).fit(demos)
     sel = model.selection_
     _, kept = sel["kept"]
-    at_alpha = sel["rate_error"][:, 0]  # every copy's best checkpoint at the parameter α
+    at_alpha = sel["rate_error"][:, 0]  # every candidate's best checkpoint at the parameter α (NaN: stopped at the halving)
     assert sel["rates"][0] == model.alpha and model.alpha_ > model.alpha
     assert model.alpha_ == sel["rates"][np.argmin(sel["rate_error"][kept])]
     # the kept copy at its rate reproduces the demos far better than any copy at α (0.7.1 kept 362 mm)
-    assert sel["rate_error"][kept].min() < 0.5 * at_alpha.min()
+    assert sel["rate_error"][kept].min() < 0.5 * np.nanmin(at_alpha)
     ev = Evaluation(model, demos, seed=0)
-    assert np.mean(dtw(ev)) < 0.5 * at_alpha.min() and convergence_demos(ev) == 1.0 and convergence_random(ev) == 1.0
+    assert np.mean(dtw(ev)) < 0.5 * np.nanmin(at_alpha) and convergence_demos(ev) == 1.0 and convergence_random(ev) == 1.0
     assert check_certificate(model, demos).ok  # V̇ ≤ −α'V − βε‖x‖² with the faster α'
     loaded = IL2S.load(model.save(tmp_path / "nshape.npz"))
     assert loaded.alpha_ == model.alpha_
