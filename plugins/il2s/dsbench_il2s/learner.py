@@ -330,8 +330,9 @@ class IL2S(Learner):
             bar = tqdm(total=epochs, desc=f"il2s fit ({len(plan)} candidates)", leave=False, disable=None)
             scores, snapshots = [], []  # per checkpoint: every copy's score and exported state (NaN, None: stopped)
             survivors, cut = int(self.survivors), max(1, round(epochs * float(self.halving)))
+            halves = 0 < survivors < len(plan) and cut < marks[-1]  # survivors=0: every copy trains to the end
             halving = None  # the epoch of the halving and every copy's score there, once it happened
-            for event in sorted({*marks, cut} if 0 < survivors < len(plan) and cut < marks[-1] else marks):
+            for event in sorted({*marks, cut} if halves else marks):
                 run.train(event - run.done, bar)
                 # every training copy as it is now, scored by how well its rollouts reproduce the demos
                 exported = [None] * len(plan)
@@ -342,7 +343,7 @@ class IL2S(Learner):
                 if event in marks:
                     scores.append(now)
                     snapshots.append(exported)
-                if event == cut and halving is None:
+                if halves and event == cut:
                     # successive halving: a copy behind at mid-training seldom ends best, and a step costs about
                     # the copies it carries. Each copy is ranked at the better of α and 2α, as the selection ranks
                     # copies at their best rate: of 0.9.0's lasa/NShape, Multi_Models_3, Sine, Sshape, Worm and

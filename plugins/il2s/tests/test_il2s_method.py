@@ -334,6 +334,9 @@ def test_only_the_copies_best_at_the_halving_train_on_and_train_as_they_would_be
     np.testing.assert_allclose(early["reproduction_error"][:, survivors], every[:, survivors], rtol=1e-3)
     assert early["kept"][1] in survivors
     assert np.isnan(IL2S(survivors=0, **common).fit(gshape).selection_["halving_epoch"])  # no halving
+    # survivors=0 trains every copy to the end even where the halving's epoch is a checkpoint's
+    on_mark = IL2S(survivors=0, halving=0.65, **common).fit(gshape).selection_
+    assert np.isnan(on_mark["halving_epoch"]) and np.all(np.isfinite(on_mark["reproduction_error"]))
     with pytest.raises(ValueError, match="survivors"):
         IL2S(survivors=-1, epochs=1).fit(gshape)
     for bad in (0.0, 1.5):
