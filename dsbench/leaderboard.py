@@ -198,6 +198,12 @@ def staleness(df: pd.DataFrame) -> pd.Series:
     return pd.Series(reasons, index=df.index, dtype=object)
 
 
+def is_stale(why: pd.Series) -> pd.Series:
+    """Per row of ``staleness``'s answer, whether the row is stale (a run here would make it again): unchecked
+    rows are not."""
+    return why.isin(list(STALE_REASONS))
+
+
 def load_rows(results, datasets=None, protocol=None) -> tuple[pd.DataFrame, list[str]]:
     """The rows a table is made from: the store's, narrowed to ``datasets`` and the ``protocol`` family, less
     the rows a run here would not serve from the cache (code, plugin versions or data changed since), so a
@@ -217,7 +223,7 @@ def load_rows(results, datasets=None, protocol=None) -> tuple[pd.DataFrame, list
         if df.empty:
             raise DsbenchError(f"no rows of protocol {protocol} in {results}")
     why = staleness(df)
-    stale = why.isin(list(STALE_REASONS))
+    stale = is_stale(why)
     notes = []
     if stale.any():
         parts = [f"{n} of {STALE_REASONS[r]} ({_by_learner(df[why == r])})" for r, n in why[stale].value_counts().items()]

@@ -87,7 +87,7 @@ def task_datasets(task: str) -> list[str]:
 
 def pick_best(leaderboard, task: str, metric: str | None = None) -> Choice:
     from dsbench import registry
-    from dsbench.leaderboard import STALE_REASONS, staleness
+    from dsbench.leaderboard import is_stale, staleness
     from dsbench.results import ResultsStore
 
     root = results_folder(leaderboard)
@@ -97,8 +97,7 @@ def pick_best(leaderboard, task: str, metric: str | None = None) -> Choice:
         raise DsbenchError(f"no successful results for task {task!r} in {root} (datasets there: "
                            f"{', '.join(sorted(df['dataset'].unique()))})")
     # a row of code that has since changed scored another policy than the one its learner now is: never pick it
-    why = staleness(ok)
-    stale = why.isin(list(STALE_REASONS))
+    stale = is_stale(staleness(ok))
     if stale.all():
         raise DsbenchError(f"every result for task {task!r} in {root} was made by code, plugin versions or data that "
                            f"have since changed; run `dsbench run` for it again before picking a model for the arm")
