@@ -43,11 +43,12 @@ import numpy as np
 from dsbench.evaluation import EVALUATORS, Evaluation
 from dsbench.lasa import load_shape
 from dsbench_il2s import inference, learner as il2s_learner, networks
-from dsbench_il2s.inference import _act, _fcnn, _header, _icnn, _scratch
+from dsbench_il2s.inference import _act, _fcnn, _header, _icnn, _scratch, _tanh
 from dsbench_il2s.learner import IL2S
 
-#: where the warp's MLPs draw their first-layer weights (the output layers start at zero)
-WARP_SEED = 20261221
+#: where the warp's MLPs draw their first-layer weights (the output layers start at zero); the README's figures
+#: were made with it
+WARP_SEED = 1234
 
 
 def coupling_masks(dim: int, layers: int) -> list[tuple[list[int], list[int]]]:
@@ -150,7 +151,9 @@ def export(model, k: int, scale) -> dict[str, np.ndarray]:
 _PLAIN_EXPORT = il2s_learner._export
 
 # -- the compiled query path ---------------------------------------------------------------------
-_JIT = dict(cache=True, fastmath={"reassoc", "contract"})
+# not cached: numba's cache records the module a kernel was compiled in, and this file is run as a script and
+# loaded by path (the tests), under other names each time; a cached entry of one broke the other
+_JIT = dict(cache=False, fastmath={"reassoc", "contract"})
 _D, _SMOOTH = inference._D, inference._SMOOTH
 
 
@@ -187,14 +190,14 @@ def _warp_forward(xn, wtheta, wlay, bound, y, cache):
             acc = b1[o]
             for i in range(a.shape[0]):
                 acc += W1[o, i] * y[a[i]]
-            h[o] = math.tanh(acc)
+            h[o] = _tanh(acc)
         nb = b.shape[0]
         for i in range(nb):
             raw, t = b2[i], b2[nb + i]
             for o in range(width):
                 raw += W2[i, o] * h[o]
                 t += W2[nb + i, o] * h[o]
-            th = math.tanh(raw)
+            th = _tanh(raw)
             es[i] = math.exp(bound * th)
             ds[i] = bound * (1.0 - th * th)
             xb[i] = y[b[i]]
