@@ -33,12 +33,15 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import json
 import math
 import time
 
 import numba
 import numpy as np
+import torch
+from torch import nn
 
 from dsbench.evaluation import EVALUATORS, Evaluation
 from dsbench.lasa import load_shape
@@ -63,82 +66,75 @@ def coupling_masks(dim: int, layers: int) -> list[tuple[list[int], list[int]]]:
     return masks
 
 
-def _warp_module(dim: int, models: int, layers: int, width: int, bound: float):
-    import torch
-    from torch import nn
+class Warp(nn.Module):
+    """φ for ``models`` copies side by side (leading axis, as ``networks.py``); forward returns y and what
+    ``vjp`` needs to map a gradient with respect to y back to x."""
 
-    class Warp(nn.Module):
-        """φ for ``models`` copies side by side (leading axis, as ``networks.py``); forward returns y and
-        what ``vjp`` needs to map a gradient with respect to y back to x."""
+    def __init__(self, dim: int, models: int, layers: int, width: int, bound: float):
+        super().__init__()
+        gen = torch.Generator().manual_seed(WARP_SEED)
+        self.dim, self.bound = dim, bound
+        self.masks = coupling_masks(dim, layers)
+        self.W1 = nn.ParameterList(
+            nn.Parameter(torch.empty(models, width, len(a)).uniform_(-1, 1, generator=gen) * 2 / math.sqrt(max(1, len(a))))
+            for a, _ in self.masks)
+        self.b1 = nn.ParameterList(nn.Parameter(torch.empty(models, 1, width).uniform_(-1, 1, generator=gen))
+                                   for _ in self.masks)
+        self.W2 = nn.ParameterList(nn.Parameter(torch.zeros(models, 2 * len(b), width)) for _, b in self.masks)
+        self.b2 = nn.ParameterList(nn.Parameter(torch.zeros(models, 1, 2 * len(b))) for _, b in self.masks)
 
-        def __init__(self):
-            super().__init__()
-            gen = torch.Generator().manual_seed(WARP_SEED)
-            self.masks = coupling_masks(dim, layers)
-            self.W1 = nn.ParameterList(
-                nn.Parameter(torch.empty(models, width, len(a)).uniform_(-1, 1, generator=gen) * 2 / math.sqrt(max(1, len(a))))
-                for a, _ in self.masks)
-            self.b1 = nn.ParameterList(nn.Parameter(torch.empty(models, 1, width).uniform_(-1, 1, generator=gen))
-                                       for _ in self.masks)
-            self.W2 = nn.ParameterList(nn.Parameter(torch.zeros(models, 2 * len(b), width)) for _, b in self.masks)
-            self.b2 = nn.ParameterList(nn.Parameter(torch.zeros(models, 1, 2 * len(b))) for _, b in self.masks)
+    def forward(self, x):
+        saved, y = [], x
+        for (a, b), W1, b1, W2, b2 in zip(self.masks, self.W1, self.b1, self.W2, self.b2):
+            xa, xb = y[..., a], y[..., b]
+            h = torch.tanh(torch.baddbmm(b1, xa, W1.transpose(1, 2)))
+            o = torch.baddbmm(b2, h, W2.transpose(1, 2))
+            th = torch.tanh(o[..., : len(b)])
+            es = torch.exp(self.bound * th)
+            saved.append((xb, h, es, self.bound * (1 - th * th)))
+            y = self._assemble(a, xa, b, xb * es + o[..., len(b):])
+        return y, saved
 
-        def forward(self, x):
-            saved, y = [], x
-            for (a, b), W1, b1, W2, b2 in zip(self.masks, self.W1, self.b1, self.W2, self.b2):
-                xa, xb = y[..., a], y[..., b]
-                h = torch.tanh(torch.baddbmm(b1, xa, W1.transpose(1, 2)))
-                o = torch.baddbmm(b2, h, W2.transpose(1, 2))
-                th = torch.tanh(o[..., : len(b)])
-                es = torch.exp(bound * th)
-                saved.append((xb, h, es, bound * (1 - th * th)))
-                y = _assemble(a, xa, b, xb * es + o[..., len(b):])
-            return y, saved
+    def vjp(self, gy, saved):
+        """J_φᵀ gy, layer by layer backwards."""
+        for ((a, b), W1, W2), (xb, h, es, ds) in zip(reversed(list(zip(self.masks, self.W1, self.W2))),
+                                                      reversed(saved)):
+            gb = gy[..., b]
+            q = torch.cat([gb * xb * es * ds, gb], -1)  # with respect to the MLP's output (s, t)
+            ga = gy[..., a] + torch.bmm(torch.bmm(q, W2) * (1 - h * h), W1)
+            gy = self._assemble(a, ga, b, gb * es)
+        return gy
 
-        def vjp(self, gy, saved):
-            """J_φᵀ gy, layer by layer backwards."""
-            for ((a, b), W1, W2), (xb, h, es, ds) in zip(reversed(list(zip(self.masks, self.W1, self.W2))),
-                                                          reversed(saved)):
-                gb = gy[..., b]
-                q = torch.cat([gb * xb * es * ds, gb], -1)  # with respect to the MLP's output (s, t)
-                ga = gy[..., a] + torch.bmm(torch.bmm(q, W2) * (1 - h * h), W1)
-                gy = _assemble(a, ga, b, gb * es)
-            return gy
-
-    def _assemble(a, va, b, vb):
-        parts = [None] * dim
+    def _assemble(self, a, va, b, vb):
+        """The coordinates a from va and b from vb, in their places."""
+        parts = [None] * self.dim
         for i, j in enumerate(a):
             parts[j] = va[..., i]
         for i, j in enumerate(b):
             parts[j] = vb[..., i]
         return torch.stack(parts, -1)
 
-    return Warp()
 
+class WarpedDynamics(networks.StableDynamics):
+    """``networks.StableDynamics`` with V built on φ(x) (the module docstring's formula); ``warp``: layers,
+    width and bound of φ. The plugin builds it through ``functools.partial`` with ``warp`` bound."""
 
-def warped_dynamics(warp: dict):
-    """A ``networks.StableDynamics`` whose V is built on φ(x) (the module docstring's formula)."""
-    import torch
+    def __init__(self, dim, fcnn_widths, icnn_widths, *, warp: dict, **kw):
+        super().__init__(dim, fcnn_widths, icnn_widths, **kw)
+        self.warp = Warp(dim, len(self.anchors), **warp)
 
-    class WarpedDynamics(networks.StableDynamics):
-        def __init__(self, dim, fcnn_widths, icnn_widths, **kw):
-            super().__init__(dim, fcnn_widths, icnn_widths, **kw)
-            self.warp = _warp_module(dim, len(self.anchors), **warp)
-
-        def lyapunov(self, x, xa=None):
-            xa = self._with_goal(x) if xa is None else xa
-            ya, saved = self.warp(xa)
-            g, grad_g = self.icnn(ya, self.kind, self.d)
-            dy = ya[:, :-1] - ya[:, -1:]
-            grad0 = self.tangent[..., None] * grad_g[:, -1:]
-            g0 = g[:, :-1] - g[:, -1:] - (dy * grad0).sum(-1)
-            s, ds = networks.activation(g0, self.kind, self.d)
-            V = s + self.eps * (dy * dy).sum(-1)
-            gy = ds[..., None] * (grad_g[:, :-1] - grad0) + 2.0 * self.eps * dy
-            gy = torch.cat([gy, torch.zeros_like(gy[:, :1])], 1)  # the goal's row adds nothing
-            return V, self.warp.vjp(gy, saved)[:, :-1]
-
-    return WarpedDynamics
+    def lyapunov(self, x, xa=None):
+        xa = self._with_goal(x) if xa is None else xa
+        ya, saved = self.warp(xa)
+        g, grad_g = self.icnn(ya, self.kind, self.d)
+        dy = ya[:, :-1] - ya[:, -1:]
+        grad0 = self.tangent[..., None] * grad_g[:, -1:]
+        g0 = g[:, :-1] - g[:, -1:] - (dy * grad0).sum(-1)
+        s, ds = networks.activation(g0, self.kind, self.d)
+        V = s + self.eps * (dy * dy).sum(-1)
+        gy = ds[..., None] * (grad_g[:, :-1] - grad0) + 2.0 * self.eps * dy
+        gy = torch.cat([gy, torch.zeros_like(gy[:, :1])], 1)  # the goal's row adds nothing
+        return V, self.warp.vjp(gy, saved)[:, :-1]
 
 
 def export(model, k: int, scale) -> dict[str, np.ndarray]:
@@ -335,7 +331,7 @@ class WarpedIL2S(IL2S):
     def _warped(self):
         # the plugin builds its networks and exports its snapshots through these two names
         saved = networks.StableDynamics, il2s_learner._export
-        networks.StableDynamics, il2s_learner._export = warped_dynamics(self.warp), export
+        networks.StableDynamics, il2s_learner._export = functools.partial(WarpedDynamics, warp=self.warp), export
         try:
             yield
         finally:

@@ -25,9 +25,9 @@ def experiment():
 def _bent(experiment, dim, anchor, seed=0):
     """A warped model in float64 with random (non-identity) coupling layers."""
     torch.manual_seed(seed)
-    model = experiment.warped_dynamics({"layers": 4, "width": 8, "bound": 1.0})(
-        dim, (16, 16), (8, 8), alpha=0.25, eps=0.01, d=0.1, kind="smooth_relu", anchors=(anchor,), beta=0.5,
-        damping=0.1).double()
+    model = experiment.WarpedDynamics(
+        dim, (16, 16), (8, 8), warp={"layers": 4, "width": 8, "bound": 1.0}, alpha=0.25, eps=0.01, d=0.1,
+        kind="smooth_relu", anchors=(anchor,), beta=0.5, damping=0.1).double()
     with torch.no_grad():
         for p in [*model.warp.W2, *model.warp.b2]:
             p.normal_(0.0, 0.5)
