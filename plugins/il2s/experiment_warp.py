@@ -46,7 +46,9 @@ from torch import nn
 from dsbench.evaluation import EVALUATORS, Evaluation
 from dsbench.lasa import load_shape
 from dsbench_il2s import inference, learner as il2s_learner, networks
-from dsbench_il2s.inference import _act, _fcnn, _header, _icnn, _scratch, _tanh
+# the plugin's compiled pieces and the slots of its parameter vector
+from dsbench_il2s.inference import (_ALPHA, _BETA, _D, _DAMPING, _EPS, _SMOOTH, _START, _act, _fcnn, _header, _icnn,
+                                    _scratch, _tanh)
 from dsbench_il2s.learner import IL2S
 
 #: where the warp's MLPs draw their first-layer weights (the output layers start at zero); the README's figures
@@ -150,7 +152,6 @@ _PLAIN_EXPORT = il2s_learner._export
 # not cached: numba's cache records the module a kernel was compiled in, and this file is run as a script and
 # loaded by path (the tests), under other names each time; a cached entry of one broke the other
 _JIT = dict(cache=False, fastmath={"reassoc", "contract"})
-_D, _SMOOTH = inference._D, inference._SMOOTH
 
 
 @numba.njit(**_JIT)
@@ -247,7 +248,7 @@ def _warp_predict(x, theta, layout, work, wtheta, wlay, bound, cache, q, r, goal
     """f at the rows of x (data units in and out), the plugin's ``_row`` with V on φ(x)."""
     dim = layout[inference._DIM]
     p, _, scale = _header(theta, dim)
-    alpha, eps, d, damping, start, beta = p[0], p[1], p[2], p[3], p[4], p[7]
+    alpha, eps, d, damping, start, beta = p[_ALPHA], p[_EPS], p[_D], p[_DAMPING], p[_START], p[_BETA]
     smooth = p[_SMOOTH] > 0.0
     a, b, z, s, delta = _scratch(work, layout)
     rest = work[work.shape[0] - 5 * dim:]
