@@ -18,7 +18,10 @@ by their own; model files before 0.5 hold one number for all):
     V(x) = σ(g₀(x)) + ε ‖x‖²,   ∇V = σ'(g₀) ∇g₀ + 2εx
     f(x) = f̂ − ∇V · max(0, ∇Vᵀf̂ + αV + βε‖x‖²) / ‖∇V‖²   (0 at the goal, where ∇V = 0 and f̂ = 0)
 
-and map f back to the data's units. The same expression is what ``networks.py`` trains.
+and map f back to the data's units. The same expression is what ``networks.py`` trains. A warped model
+(``IL2S(warp_layers=...)``) builds V in the coordinates y = φ(x) of its coupling layers instead, with
+y₀ = φ(0) among the goal's terms: g₀ = g(y) − g(y₀) − ∇g(y₀)ᵀ(y − y₀), V = σ(g₀) + ε‖y − y₀‖² and
+∇V = J_φᵀ(σ'(g₀)∇g₀ + 2ε(y − y₀)), J_φᵀ applied layer by layer backwards (``_warp_vjp``).
 """
 
 from __future__ import annotations
@@ -33,16 +36,21 @@ RAMP_WIDTH = 0.25
 
 ANCHORS = ("tangent", "value")
 
+#: a coupling layer's weights in a model state, as ``warp{layer}_{name}`` (``networks.Warp``)
+WARP_WEIGHTS = ("W1", "b1", "W2", "b2")
+
 #: from this many states on, predict runs vectorised in numpy (BLAS) instead of the compiled loop
 BATCH = 64
 
-# indices into the kernel's parameter vector
-_ALPHA, _EPS, _D, _DAMPING, _START, _SMOOTH, _TANGENT, _BETA = range(8)
+# indices into the kernel's parameter vector (_BOUND: the warp's bound on its log-scales)
+_ALPHA, _EPS, _D, _DAMPING, _START, _SMOOTH, _TANGENT, _BETA, _BOUND = range(9)
 # indices into a packed model's layout (``_pack``): the state's dimension, the FCNN's and the ICNN's
-# layer counts, where their weights start in theta, the widest FCNN layer, Σ ICNN widths; widths after
-_DIM, _NFC, _NIC, _FC, _IC, _WIDE, _TOTAL, _WIDTHS = range(8)
-# where a packed theta holds the parameter vector, the goal's terms (h(0), ∇g(0), g(0)) and the scale
-_NPARAMS = 8
+# layer counts, where their weights start in theta, the widest FCNN layer, Σ ICNN widths, the warp's
+# layer count (0: no warp) and width, where its per-layer records start in the layout; then the FCNN's and
+# the ICNN's widths, then per coupling layer: where its weights start in theta, |a|, |b|, a, b
+_DIM, _NFC, _NIC, _FC, _IC, _WIDE, _TOTAL, _NWARP, _WWIDTH, _WLAYERS, _WIDTHS = range(11)
+# where a packed theta holds the parameter vector, the goal's terms (h(0), ∇g(y₀), g(y₀), y₀) and the scale
+_NPARAMS = 9
 _GOAL = _NPARAMS
 
 
@@ -69,6 +77,18 @@ def _act(u, d, inv_d, smooth):
         s = u * inv_d
         return 0.5 * u * s, s
     return u - 0.5 * d, 1.0
+
+
+def coupling_masks(dim: int, layers: int) -> list[tuple[list[int], list[int]]]:
+    """Per coupling layer of a warp (a, b): the coordinates it passes through and those it transforms,
+    alternating (coordinate j passes layer l when j + l is even); in one dimension each layer transforms it
+    by constants."""
+    masks = []
+    for layer in range(layers):
+        a = [j for j in range(dim) if (j + layer) % 2 == 0]
+        b = [j for j in range(dim) if (j + layer) % 2 == 1]
+        masks.append(([], a) if not b else (a, b))
+    return masks
 
 
 def _act_array(u: np.ndarray, d: float, smooth: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -186,15 +206,20 @@ def _icnn(xn, theta, layout, d, smooth, grad, z, s, delta):
 
 @numba.njit(**_JIT)
 def _goal(theta, layout, work):
-    """h(0), ∇g(0) (0 under the value anchor) and g(0) into theta's goal slot: the goal's terms,
-    computed once per set of weights (``QueryPath``), not on every call."""
+    """h(0), ∇g(y₀) (0 under the value anchor), g(y₀) and y₀ = φ(0) (0 without a warp) into theta's goal
+    slot: the goal's terms, computed once per set of weights (``QueryPath``), not on every call."""
     dim = layout[_DIM]
     p = theta[:_NPARAMS]
-    out = theta[_GOAL: _GOAL + 2 * dim + 1]
+    out = theta[_GOAL: _GOAL + 3 * dim + 1]
     zero = np.zeros(dim)
     a, b, z, s, delta = _scratch(work, layout)
     _fcnn(zero, theta, layout, a, b, out[:dim])
-    g0 = _icnn(zero, theta, layout, p[_D], p[_SMOOTH] > 0.0, out[dim: 2 * dim], z, s, delta)
+    y0 = out[2 * dim + 1:]
+    y0[:] = 0.0
+    if layout[_NWARP]:
+        _, _, cache, _, _ = _warp_scratch(work, layout)
+        _warp_forward(zero, theta, layout, p[_BOUND], y0, cache)
+    g0 = _icnn(y0, theta, layout, p[_D], p[_SMOOTH] > 0.0, out[dim: 2 * dim], z, s, delta)
     if p[_TANGENT] == 0.0:
         out[dim: 2 * dim] = 0.0
     out[2 * dim] = g0
@@ -206,6 +231,90 @@ def _scratch(work, layout):
     wide, total = layout[_WIDE], layout[_TOTAL]
     return (work[:wide], work[wide: 2 * wide], work[2 * wide: 2 * wide + total],
             work[2 * wide + total: 2 * wide + 2 * total], work[2 * wide + 2 * total: 2 * wide + 3 * total])
+
+
+@numba.njit(**_JIT)
+def _warp_scratch(work, layout):
+    """Views of the work array after the plain path's: y, J_φᵀ's argument (dim each), the per-layer record of
+    the forward pass (``_warp_forward``), q (2 dim), r (width)."""
+    dim, width = layout[_DIM], layout[_WWIDTH]
+    at = 2 * layout[_WIDE] + 3 * layout[_TOTAL] + 5 * dim
+    cache = work[at + 2 * dim: at + 2 * dim + layout[_NWARP] * (3 * dim + width)]
+    end = at + 2 * dim + cache.shape[0]
+    return work[at: at + dim], work[at + dim: at + 2 * dim], cache, work[end: end + 2 * dim], work[end + 2 * dim: end + 2 * dim + width]
+
+
+@numba.njit(**_JIT)
+def _warp_layer(theta, layout, layer):
+    """Coupling layer ``layer`` of a packed φ: the coordinates it passes (a) and transforms (b), and its
+    weights W1 (width, |a|), b1, W2 (2|b|, width; s's rows first), b2 (the layer's record in the layout)."""
+    dim, width = layout[_DIM], layout[_WWIDTH]
+    at = layout[_WLAYERS] + layer * (3 + dim)
+    pos, na, nb = layout[at], layout[at + 1], layout[at + 2]
+    a, b = layout[at + 3: at + 3 + na], layout[at + 3 + na: at + 3 + na + nb]
+    W1 = theta[pos: pos + width * na].reshape((width, na))
+    pos += width * na
+    b1 = theta[pos: pos + width]
+    pos += width
+    W2 = theta[pos: pos + 2 * nb * width].reshape((2 * nb, width))
+    pos += 2 * nb * width
+    return a, b, W1, b1, W2, theta[pos: pos + 2 * nb]
+
+
+@numba.njit(**_JIT)
+def _warp_forward(xn, theta, layout, bound, y, cache):
+    """y = φ(xn); ``cache`` keeps per layer x_b, the hidden units, exp(s) and s' for ``_warp_vjp``."""
+    dim, width = layout[_DIM], layout[_WWIDTH]
+    stride = 3 * dim + width
+    for j in range(dim):
+        y[j] = xn[j]
+    for layer in range(layout[_NWARP]):
+        a, b, W1, b1, W2, b2 = _warp_layer(theta, layout, layer)
+        c = cache[layer * stride: (layer + 1) * stride]
+        xb, h, es, ds = c[:dim], c[dim: dim + width], c[dim + width: 2 * dim + width], c[2 * dim + width:]
+        for o in range(width):
+            acc = b1[o]
+            for i in range(a.shape[0]):
+                acc += W1[o, i] * y[a[i]]
+            h[o] = _tanh(acc)
+        nb = b.shape[0]
+        for i in range(nb):
+            raw, t = b2[i], b2[nb + i]
+            for o in range(width):
+                raw += W2[i, o] * h[o]
+                t += W2[nb + i, o] * h[o]
+            th = _tanh(raw)
+            es[i] = math.exp(bound * th)
+            ds[i] = bound * (1.0 - th * th)
+            xb[i] = y[b[i]]
+            y[b[i]] = xb[i] * es[i] + t
+
+
+@numba.njit(**_JIT)
+def _warp_vjp(g, theta, layout, cache, q, r):
+    """g ← J_φᵀ g in place (with respect to y in, to x out), from ``_warp_forward``'s record; q, r: scratch."""
+    dim, width = layout[_DIM], layout[_WWIDTH]
+    stride = 3 * dim + width
+    for layer in range(layout[_NWARP] - 1, -1, -1):
+        a, b, W1, _, W2, _ = _warp_layer(theta, layout, layer)
+        c = cache[layer * stride: (layer + 1) * stride]
+        xb, h, es, ds = c[:dim], c[dim: dim + width], c[dim + width: 2 * dim + width], c[2 * dim + width:]
+        nb = b.shape[0]
+        for i in range(nb):  # with respect to the layer's (s, t)
+            q[i] = g[b[i]] * xb[i] * es[i] * ds[i]
+            q[nb + i] = g[b[i]]
+        for o in range(width):
+            acc = 0.0
+            for i in range(2 * nb):
+                acc += q[i] * W2[i, o]
+            r[o] = acc * (1.0 - h[o] * h[o])
+        for i in range(a.shape[0]):
+            acc = 0.0
+            for o in range(width):
+                acc += r[o] * W1[o, i]
+            g[a[i]] += acc
+        for i in range(nb):
+            g[b[i]] *= es[i]
 
 
 @numba.njit(**_JIT)
@@ -227,6 +336,9 @@ def _row(x, r, theta, layout, work, fhat, grad_v):
         nx += xn[j] * xn[j]
         at_goal = at_goal and x[r, j] == 0.0
     _fcnn(xn, theta, layout, a, b, h)
+    if layout[_NWARP]:
+        v, c = _warped_row(xn, nx, h, theta, layout, work, fhat, grad_v)
+        return v, c, at_goal
     g = _icnn(xn, theta, layout, d, smooth, grad, z, s, delta)
     kappa = damping
     if damping != 0.0 and start > 0.0:
@@ -248,6 +360,46 @@ def _row(x, r, theta, layout, work, fhat, grad_v):
     # ∇V vanishes only at the goal, where f̂ = 0 as well: no correction there, and no 0/0
     c = max(dot + alpha * v + beta * eps * nx, 0.0) / norm2 if norm2 > 0.0 else 0.0
     return v, c, at_goal
+
+
+@numba.njit(**_JIT)
+def _warped_row(xn, nx, h, theta, layout, work, fhat, grad_v):
+    """``_row`` for a warped model, from the normalised state xn (‖xn‖² = nx) and h(xn): V on y = φ(x)
+    measured from y₀ = φ(0), ∇V through J_φᵀ; returns (V, c). Apart so that the plain row's
+    compiled code, and with it every plain model's last bit, stays as it was before warps."""
+    dim = layout[_DIM]
+    p, goal, _ = _header(theta, dim)
+    alpha, eps, d, damping, start, beta = p[_ALPHA], p[_EPS], p[_D], p[_DAMPING], p[_START], p[_BETA]
+    smooth = p[_SMOOTH] > 0.0
+    a, b, z, s, delta = _scratch(work, layout)
+    grad = work[2 * layout[_WIDE] + 3 * layout[_TOTAL] + 2 * dim: 2 * layout[_WIDE] + 3 * layout[_TOTAL] + 3 * dim]
+    y, gy, cache, q, r = _warp_scratch(work, layout)
+    h0, grad0, g0, y0 = goal[:dim], goal[dim: 2 * dim], goal[2 * dim], goal[2 * dim + 1:]
+    _warp_forward(xn, theta, layout, p[_BOUND], y, cache)
+    g = _icnn(y, theta, layout, d, smooth, grad, z, s, delta)
+    u, ny = g - g0, 0.0
+    for j in range(dim):
+        y[j] -= y0[j]
+        u -= grad0[j] * y[j]
+        ny += y[j] * y[j]
+    sig, dsig = _act(u, d, 1.0 / d, smooth)
+    for j in range(dim):
+        gy[j] = dsig * (grad[j] - grad0[j]) + 2.0 * eps * y[j]
+    _warp_vjp(gy, theta, layout, cache, q, r)
+    kappa = damping
+    if damping != 0.0 and start > 0.0:
+        t = min(max((math.sqrt(nx) - start) / (RAMP_WIDTH * start), 0.0), 1.0)
+        kappa = damping * t * t * (3.0 - 2.0 * t)
+    dot = norm2 = 0.0
+    for j in range(dim):
+        fj = h[j] - h0[j] - kappa * xn[j]
+        fhat[j] = fj
+        grad_v[j] = gy[j]
+        dot += gy[j] * fj
+        norm2 += gy[j] * gy[j]
+    v = sig + eps * ny
+    c = max(dot + alpha * v + beta * eps * nx, 0.0) / norm2 if norm2 > 0.0 else 0.0
+    return v, c
 
 
 @numba.njit(**_JIT)
@@ -281,26 +433,36 @@ def _evaluate(x, theta, layout, work, f, fhat, V, grad_v, corr):
 @numba.njit(**_JIT)
 def _header(theta, dim):
     """Views of a packed theta's parameter vector, goal terms and scale."""
-    return theta[:_NPARAMS], theta[_GOAL: _GOAL + 2 * dim + 1], theta[_GOAL + 2 * dim + 1: _GOAL + 3 * dim + 1]
+    return theta[:_NPARAMS], theta[_GOAL: _GOAL + 3 * dim + 1], theta[_GOAL + 3 * dim + 1: _GOAL + 4 * dim + 1]
 
 
-def _pack(params, fc_w, fc_b, ic_W, ic_b, ic_U, scale) -> tuple[np.ndarray, np.ndarray]:
+def _pack(params, fc_w, fc_b, ic_W, ic_b, ic_U, scale, warp=()) -> tuple[np.ndarray, np.ndarray]:
     """Everything a query needs in one float64 vector ``theta`` (the parameter vector, room for the
-    goal's terms, the scale, the FCNN's layers, the ICNN) and its ``layout`` (int64: the indices
-    _DIM … _TOTAL, then the FCNN's and the ICNN's widths): a compiled call unboxes two arrays
-    instead of a dozen, several inside tuples (about a microsecond per call here)."""
+    goal's terms, the scale, the FCNN's layers, the ICNN, the warp's coupling layers) and its ``layout``
+    (int64: the indices _DIM … _WLAYERS, the FCNN's and the ICNN's widths, a record per coupling layer): a
+    compiled call unboxes two arrays instead of a dozen, several inside tuples (about a microsecond per
+    call here). ``warp``: per coupling layer (a, b, W1, b1, W2, b2), as ``networks.Warp`` holds them."""
     dim = ic_W.shape[1]
     widths = [int(u.shape[1]) for u in ic_U]  # U_i (w_{i+1}, w_i); u (1, w_L)
     fc_parts = [part for w, b in zip(fc_w, fc_b) for part in (w.ravel(), b)]
-    head = [params, np.zeros(2 * dim + 1), scale]
-    theta = np.concatenate([*head, *fc_parts, ic_W.ravel(), ic_b, *(u.ravel() for u in ic_U)])
+    head = [params, np.zeros(3 * dim + 1), scale]
+    ic_parts = [ic_W.ravel(), ic_b, *(u.ravel() for u in ic_U)]
     fc_out = [int(w.shape[0]) for w in fc_w]
     header = np.zeros(_WIDTHS, np.int64)
     header[_DIM], header[_NFC], header[_NIC] = dim, len(fc_w), len(widths)
     header[_FC] = sum(h.size for h in head)
     header[_IC] = header[_FC] + sum(p.size for p in fc_parts)
     header[_WIDE], header[_TOTAL] = max(dim, *fc_out), sum(widths)
-    return np.ascontiguousarray(theta), np.concatenate([header, fc_out, widths]).astype(np.int64)
+    header[_NWARP] = len(warp)
+    header[_WWIDTH] = warp[0][2].shape[0] if warp else 0
+    header[_WLAYERS] = _WIDTHS + len(fc_out) + len(widths)
+    pos, warp_parts, records = header[_IC] + sum(p.size for p in ic_parts), [], []
+    for a, b, *weights in warp:
+        records += [pos, len(a), len(b), *a, *b]
+        warp_parts += [w.ravel() for w in weights]
+        pos += sum(w.size for w in weights)
+    theta = np.concatenate([*head, *fc_parts, *ic_parts, *warp_parts])
+    return np.ascontiguousarray(theta), np.concatenate([header, fc_out, widths, records]).astype(np.int64)
 
 
 class QueryPath:
@@ -326,12 +488,21 @@ class QueryPath:
         start = float(state["damping_start"]) if "damping_start" in state else 0.0
         # the near-goal rate is part of the trained model (files before 0.6 were trained without it)
         beta = float(state["beta"]) if "beta" in state else 0.0
-        params = np.array([alpha, eps, d, damping, start, kind == "smooth_relu", anchor == "tangent", beta], float)
+        # a warped V (0.11): per coupling layer its masks and weights; files before 0.11 have none
+        layers = int(state["warp_layers"]) if "warp_layers" in state else 0
+        self.warp = tuple((a, b, *(np.ascontiguousarray(state[f"warp{i}_{n}"], dtype=float) for n in WARP_WEIGHTS))
+                          for i, (a, b) in enumerate(coupling_masks(self.dim, layers)))
+        bound = float(state["warp_bound"]) if layers else 0.0
+        params = np.array([alpha, eps, d, damping, start, kind == "smooth_relu", anchor == "tangent", beta, bound],
+                          float)
         self.smooth = kind == "smooth_relu"
-        self.theta, self.layout = _pack(params, self.fc_w, self.fc_b, self.ic_W, self.ic_b, self.ic_U, self.scale)
+        self.theta, self.layout = _pack(params, self.fc_w, self.fc_b, self.ic_W, self.ic_b, self.ic_U, self.scale,
+                                        self.warp)
         # scratch of the compiled kernels, reused by every call: they hold the GIL (no nogil), so two
         # threads never run them on one model at once
-        self.work = np.empty(2 * self.layout[_WIDE] + 3 * self.layout[_TOTAL] + 5 * self.dim)
+        width = self.layout[_WWIDTH]
+        self.work = np.empty(2 * self.layout[_WIDE] + 3 * self.layout[_TOTAL] + 5 * self.dim
+                             + (4 * self.dim + width + layers * (3 * self.dim + width) if layers else 0))
         # the goal's own terms h(0), ∇g(0), g(0) are functions of the final weights: computed once here
         # (when a model is fitted or loaded, never before training), not on every call
         _goal(self.theta, self.layout, self.work)
@@ -356,7 +527,9 @@ class QueryPath:
             h = h @ w.T + b
             if k < len(self.fc_w) - 1:
                 np.tanh(h, out=h)
-        P = X @ self.ic_W.T + self.ic_b
+        warp = self._warp_forward(X) if self.warp else None
+        Y = X if warp is None else warp[0]  # where the ICNN is evaluated: x, or y = φ(x)
+        P = Y @ self.ic_W.T + self.ic_b
         e = self.edges
         slopes, z = [], None
         for k in range(len(e) - 1):
@@ -375,18 +548,55 @@ class QueryPath:
         if damping and start > 0:
             t = np.clip((np.sqrt(nx) - start) / (RAMP_WIDTH * start), 0.0, 1.0)
             kappa = damping * t * t * (3.0 - 2.0 * t)
-        h0, grad0, g0 = self.goal[: self.dim], self.goal[self.dim: 2 * self.dim], self.goal[-1]
-        u = g - g0 - Xn @ grad0
+        h0, grad0, g0, y0 = self._goal_terms()
+        if warp is not None:
+            Y = Y - y0  # measured from the goal's y₀
+            ny = np.einsum("ij,ij->i", Y, Y)
+        else:
+            Y, ny = Xn, nx
+        u = g - g0 - Y @ grad0
         sig, dsig = _act_array(u, d, self.smooth)
-        V = sig + eps * nx
+        V = sig + eps * ny
         fhat = h - h0 - kappa[:, None] * Xn
-        grad_v = dsig[:, None] * (grad - grad0) + 2.0 * eps * Xn
+        grad_v = dsig[:, None] * (grad - grad0) + 2.0 * eps * Y
+        if warp is not None:
+            grad_v = self._warp_vjp(grad_v, warp)
+            # at the goal φ(0) − y₀ and g(φ(0)) − g(y₀) are 0 exactly in the kernel, not through BLAS
+            at_goal = ~x.any(axis=1)
+            V[at_goal], grad_v[at_goal] = 0.0, 0.0
         norm2 = np.einsum("ij,ij->i", grad_v, grad_v)
         viol = np.maximum(np.einsum("ij,ij->i", grad_v, fhat) + alpha * V + self.params[_BETA] * eps * nx, 0.0)
         c = np.divide(viol, norm2, out=np.zeros(n), where=norm2 > 0.0)
         f = (fhat - c[:, None] * grad_v) * self.scale
         f[~x.any(axis=1)] = 0.0  # the goal stays an exact equilibrium whatever BLAS rounds
         return f, fhat * self.scale, V, grad_v / self.scale, c[:, None] * grad_v * self.scale
+
+    def _goal_terms(self):
+        """h(0), ∇g(y₀), g(y₀) and y₀ (0 without a warp): views of theta's goal slot."""
+        dim = self.dim
+        return self.goal[:dim], self.goal[dim: 2 * dim], self.goal[2 * dim], self.goal[2 * dim + 1:]
+
+    def _warp_forward(self, X: np.ndarray):
+        """φ at the rows of X, vectorised (``_warp_forward``'s expression) and each layer's record for ``_warp_vjp``."""
+        bound, Y, saved = self.params[_BOUND], X.copy(), []
+        for a, b, W1, b1, W2, b2 in self.warp:
+            H = np.tanh(Y[:, a] @ W1.T + b1)
+            O = H @ W2.T + b2
+            th = np.tanh(O[:, : len(b)])
+            es = np.exp(bound * th)
+            saved.append((Y[:, b], H, es, bound * (1.0 - th * th)))
+            Y[:, b] = Y[:, b] * es + O[:, len(b):]
+        return Y, saved
+
+    def _warp_vjp(self, G: np.ndarray, warp) -> np.ndarray:
+        """J_φᵀ G at the rows of ``warp`` (``_warp_forward``'s result), layer by layer backwards."""
+        G = G.copy()
+        for (a, b, W1, _, W2, _), (xb, H, es, ds) in zip(reversed(self.warp), reversed(warp[1])):
+            gb = G[:, b]
+            q = np.concatenate([gb * xb * es * ds, gb], axis=1)
+            G[:, a] += ((q @ W2) * (1.0 - H * H)) @ W1
+            G[:, b] = gb * es
+        return G
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         if len(x) >= BATCH:

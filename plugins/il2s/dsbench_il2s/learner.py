@@ -30,7 +30,7 @@ import numpy as np
 
 from dsbench.learner import Learner
 
-from dsbench_il2s.inference import ANCHORS, QueryPath
+from dsbench_il2s.inference import ANCHORS, WARP_WEIGHTS, QueryPath
 
 #: training runs in single precision: these small networks train as well, and the batched products
 #: of several candidates cost half as much (the query path and model files stay float64)
@@ -111,6 +111,12 @@ class IL2S(Learner):
                   stray least, and the copies are ranked at their best rates
     slack         how much worse than the best-scoring copy (a fraction of its score) a copy may score
                   and still be kept for bringing more probe starts home
+    warp_layers   coupling layers of a learned diffeomorphism φ on which V is built, V(x) = σ(g₀(φ(x))) +
+                  ε‖φ(x) − φ(0)‖² (``networks.StableDynamics``): V's sublevel sets need not be convex, so
+                  demos whose distance to the goal rises and falls (lasa/Sine, NShape) need not be bent by
+                  the projection; the certificate is unchanged. 0 (the default): V on x itself
+    warp_width    tanh units of each coupling layer's network
+    warp_bound    bound on each coupling layer's log-scale (φ stays a proper diffeomorphism)
 
     The projection can be evaluated with any rate α' ≥ α: V̇ ≤ −α'V − βε‖x‖² is then enforced, a
     stronger certificate. Each copy's best checkpoint is scored at α·√2ᵏ (k ≤ ``decay_rates``) and
@@ -150,6 +156,9 @@ class IL2S(Learner):
         "guide_points": "guide points drawn per training point from each region (box and ball)",
         "slack": "a copy is kept for bringing every probe home only if it scores within (1 + slack) of the best",
         "decay_rates": "faster decay rates α·√2ᵏ (k = 1 … decay_rates) each candidate is also scored with (0: α alone)",
+        "warp_layers": "coupling layers of the learned coordinates φ that V is built on (0: V on x itself)",
+        "warp_width": "tanh units of each coupling layer of φ",
+        "warp_bound": "bound on each coupling layer's log-scale",
     }
 
     def __init__(
@@ -179,6 +188,9 @@ class IL2S(Learner):
         guide_points: float = 1.0,
         slack: float = 0.25,
         decay_rates: int = 6,
+        warp_layers: int = 0,
+        warp_width: int = 16,
+        warp_bound: float = 1.0,
     ):
         self.alpha = alpha
         self.beta = beta
@@ -204,6 +216,9 @@ class IL2S(Learner):
         self.guide_points = guide_points
         self.slack = slack
         self.decay_rates = decay_rates
+        self.warp_layers = warp_layers
+        self.warp_width = warp_width
+        self.warp_bound = warp_bound
 
     # -- training ---------------------------------------------------------------------------
     @classmethod
@@ -241,6 +256,11 @@ class IL2S(Learner):
             raise ValueError(f"halving must be a fraction of the epochs in (0, 1], got {self.halving}")
         if int(self.decay_rates) < 0:
             raise ValueError(f"decay_rates must be >= 0 (0: the parameter alpha alone), got {self.decay_rates}")
+        if int(self.warp_layers) < 0:
+            raise ValueError(f"warp_layers must be >= 0 (0: no warp), got {self.warp_layers}")
+        if int(self.warp_layers) and (int(self.warp_width) < 1 or not float(self.warp_bound) > 0):
+            raise ValueError(f"warp_width must be a positive integer and warp_bound > 0, got {self.warp_width}, "
+                             f"{self.warp_bound}")
 
     def fit(self, demos) -> "IL2S":
         self._check_params()
@@ -322,7 +342,9 @@ class IL2S(Learner):
             # demo points alone (guide points add to the loss, they do not rescale it)
             weight = 1.0 / float((Y[:n_demo] * Y[:n_demo]).sum(1).mean().clamp_min(1e-24))
             common = dict(alpha=float(self.alpha), beta=float(self.beta), eps=float(self.eps), d=float(self.d),
-                          kind=self.activation, damping=float(self.damping), damping_start=start)
+                          kind=self.activation, damping=float(self.damping), damping_start=start,
+                          warp_layers=int(self.warp_layers), warp_width=int(self.warp_width),
+                          warp_bound=float(self.warp_bound))
             model = StableDynamics(X.shape[1], _ints(self.fcnn_widths), _ints(self.icnn_widths),
                                    anchors=tuple(a for _, a in plan), **common).to(getattr(torch, TRAIN_DTYPE))
             _initialise(model, [i for i, _ in plan], int(self.seed))
@@ -554,15 +576,19 @@ def _initialise(model, inits: list[int], seed: int) -> None:
 
     import torch
 
-    from dsbench_il2s.networks import ICNN, Nominal
+    from dsbench_il2s.networks import ICNN, Nominal, Warp
 
     dim = model.icnn.W.shape[2]
     fcnn_widths = tuple(w.shape[1] for w in model.nominal.weights[:-1])
+    parts = [model.nominal, model.icnn] if model.warp is None else [model.nominal, model.icnn, model.warp]
     with torch.no_grad():
         for i in sorted(set(inits)):
             torch.manual_seed(int(np.random.SeedSequence([seed, i]).generate_state(1)[0]))
-            one = itertools.chain(Nominal(dim, fcnn_widths).parameters(), ICNN(dim, model.icnn.widths).parameters())
-            ours = itertools.chain(model.nominal.parameters(), model.icnn.parameters())
+            fresh = [Nominal(dim, fcnn_widths), ICNN(dim, model.icnn.widths)]
+            if model.warp is not None:  # drawn after the others: a plain fit's draws are unchanged
+                fresh.append(Warp(dim, 1, len(model.warp.masks), model.warp.W1[0].shape[1], model.warp.bound))
+            one = itertools.chain(*(m.parameters() for m in fresh))
+            ours = itertools.chain(*(m.parameters() for m in parts))
             for mine, theirs in zip(ours, one, strict=True):
                 for k in (k for k, j in enumerate(inits) if j == i):
                     mine[k] = theirs[0]
@@ -749,4 +775,9 @@ def _export(model, k: int, scale: float) -> dict[str, np.ndarray]:
     state["icnn_b"] = out(model.icnn.b)[0]
     for i, u in enumerate(model.icnn.U):
         state[f"icnn_U{i}"] = out(u)
+    if model.warp is not None:
+        state["warp_layers"], state["warp_bound"] = np.array(len(model.warp.masks)), np.array(model.warp.bound)
+        for i, layer in enumerate(zip(model.warp.W1, model.warp.b1, model.warp.W2, model.warp.b2)):
+            for name, p in zip(WARP_WEIGHTS, layer):
+                state[f"warp{i}_{name}"] = out(p)
     return state

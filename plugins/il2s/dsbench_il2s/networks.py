@@ -20,7 +20,7 @@ import math
 import torch
 from torch import nn
 
-from dsbench_il2s.inference import ANCHORS, RAMP_WIDTH
+from dsbench_il2s.inference import ANCHORS, RAMP_WIDTH, coupling_masks
 
 ACTIVATIONS = ("smooth_relu", "relu")
 
@@ -137,6 +137,61 @@ class ICNN(nn.Module):
         return g, grad
 
 
+class Warp(nn.Module):
+    """φ, the learned coordinates of a warped V (``StableDynamics(warp_layers=...)``), ``models`` copies side by side.
+
+    Each layer is an affine coupling: the coordinates a pass through, the others become
+    x_b · exp(s(x_a)) + t(x_a), with s = ``bound`` · tanh(·) and (s, t) from one tanh layer of ``width``
+    units. A coupling is a bijection of Rⁿ with a triangular Jacobian of positive diagonal, so φ is a
+    diffeomorphism, and with s bounded it is proper. The output layers start at zero: φ starts as the
+    identity, and a warped fit starts where a plain one does. Layer l of copy m: W1[l][m] (width, |a|),
+    b1[l][m] (1, width), W2[l][m] (2|b|, width; s's rows first), b2[l][m] (1, 2|b|).
+    """
+
+    def __init__(self, dim: int, models: int, layers: int, width: int, bound: float):
+        super().__init__()
+        self.dim, self.bound = dim, float(bound)
+        self.masks = coupling_masks(dim, layers)
+        # the first layers as nn.Linear would draw them, spread twice as wide (tanh units that start apart)
+        self.W1 = nn.ParameterList(_uniform(models, width, len(a), bound=2.0 / math.sqrt(max(1, len(a))))
+                                   for a, _ in self.masks)
+        self.b1 = nn.ParameterList(_uniform(models, 1, width, bound=1.0) for _ in self.masks)
+        self.W2 = nn.ParameterList(nn.Parameter(torch.zeros(models, 2 * len(b), width)) for _, b in self.masks)
+        self.b2 = nn.ParameterList(nn.Parameter(torch.zeros(models, 1, 2 * len(b))) for _, b in self.masks)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list]:
+        """x (models, n, dim) → y = φ(x) and what ``vjp`` needs (per layer x_b, the hidden units, exp(s), s')."""
+        saved, y = [], x
+        for (a, b), W1, b1, W2, b2 in zip(self.masks, self.W1, self.b1, self.W2, self.b2):
+            xa, xb = y[..., a], y[..., b]
+            h = torch.tanh(torch.baddbmm(b1, xa, W1.transpose(1, 2)))
+            o = torch.baddbmm(b2, h, W2.transpose(1, 2))
+            th = torch.tanh(o[..., : len(b)])
+            es = torch.exp(self.bound * th)
+            saved.append((xb, h, es, self.bound * (1 - th * th)))
+            y = self._assemble(a, xa, b, xb * es + o[..., len(b):])
+        return y, saved
+
+    def vjp(self, gy: torch.Tensor, saved: list) -> torch.Tensor:
+        """J_φᵀ gy: a gradient with respect to y mapped back to x, layer by layer backwards."""
+        for ((a, b), W1, W2), (xb, h, es, ds) in zip(reversed(list(zip(self.masks, self.W1, self.W2))),
+                                                      reversed(saved)):
+            gb = gy[..., b]
+            q = torch.cat([gb * xb * es * ds, gb], -1)  # with respect to the layer's (s, t)
+            ga = gy[..., a] + torch.bmm(torch.bmm(q, W2) * (1 - h * h), W1)
+            gy = self._assemble(a, ga, b, gb * es)
+        return gy
+
+    def _assemble(self, a, va, b, vb) -> torch.Tensor:
+        """The coordinates a from va and b from vb, each in its place."""
+        parts = [None] * self.dim
+        for i, j in enumerate(a):
+            parts[j] = va[..., i]
+        for i, j in enumerate(b):
+            parts[j] = vb[..., i]
+        return torch.stack(parts, -1)
+
+
 class StableDynamics(nn.Module):
     """f = f̂ − ∇V · ReLU(∇Vᵀf̂ + αV + βε‖x‖²) / ‖∇V‖² with V(x) = σ(g₀(x)) + ε‖x‖², one copy per entry of ``anchors``.
 
@@ -150,11 +205,18 @@ class StableDynamics(nn.Module):
     g₀ = g(x) − g(0) − ∇g(0)ᵀx: still convex and of the ICNN's form (the linear term joins the
     output passthrough), now with its minimum 0 at the goal, so σ(g₀) > 0 wherever g₀ ≥ d is
     reached and the flat region is gone. Neither is better on every shape (Worm needs "value").
+
+    With ``warp_layers`` > 0, V is built in learned coordinates y = φ(x) (``Warp``, φ(0) = y₀):
+    V(x) = σ(g₀(y)) + ε‖y − y₀‖², ∇V(x) = J_φ(x)ᵀ (σ'(g₀) ∇g₀(y) + 2ε(y − y₀)), g anchored at y₀. Its
+    sublevel sets are no longer convex, so a demo whose distance to the goal does not fall steadily
+    under any convex measure (lasa/NShape, Sine) need not be bent by the projection. V keeps its one
+    critical point at the goal (g₀ convex gives ∇g₀(y)ᵀ(y − y₀) ≥ 0, so the bracket is non-zero for
+    y ≠ y₀, and J_φ is invertible) and the projection its certificate.
     """
 
     def __init__(self, dim: int, fcnn_widths, icnn_widths, *, alpha: float, eps: float, d: float, kind: str,
                  damping: float = 0.0, damping_start: float = 0.0, anchors: tuple[str, ...] = ("tangent",),
-                 beta: float = 0.0):
+                 beta: float = 0.0, warp_layers: int = 0, warp_width: int = 16, warp_bound: float = 1.0):
         super().__init__()
         activation(torch.zeros(1), kind, d)  # fail early on an unknown activation
         for anchor in anchors:
@@ -164,6 +226,7 @@ class StableDynamics(nn.Module):
         models = len(self.anchors)
         self.nominal = Nominal(dim, tuple(fcnn_widths), models, damping, damping_start)
         self.icnn = ICNN(dim, tuple(icnn_widths), models)
+        self.warp = Warp(dim, models, warp_layers, warp_width, warp_bound) if warp_layers else None
         self.register_buffer("tangent", torch.tensor([[a == "tangent"] for a in self.anchors], dtype=torch.get_default_dtype()))
         self.alpha, self.eps, self.d, self.kind, self.beta = alpha, eps, d, kind, beta
 
@@ -185,13 +248,22 @@ class StableDynamics(nn.Module):
     def lyapunov(self, x: torch.Tensor, xa: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """V (models, n) and ∇V (models, n, dim) at the rows of x; g(0), ∇g(0) from the current weights on every call."""
         xa = self._with_goal(x) if xa is None else xa
-        g, grad_g = self.icnn(xa, self.kind, self.d)
-        x = xa[:, :-1]
+        if self.warp is None:
+            ya, saved = xa, None
+            y = xa[:, :-1]
+        else:  # V in the coordinates y = φ(x), measured from the goal's y₀ = φ(0) (the last row)
+            ya, saved = self.warp(xa)
+            y = ya[:, :-1] - ya[:, -1:]
+        g, grad_g = self.icnn(ya, self.kind, self.d)
         grad0 = self.tangent[..., None] * grad_g[:, -1:]  # ∇g(0) for tangent copies, 0 for value copies
-        g0 = g[:, :-1] - g[:, -1:] - (x * grad0).sum(-1)
+        g0 = g[:, :-1] - g[:, -1:] - (y * grad0).sum(-1)
         s, ds = activation(g0, self.kind, self.d)
-        V = s + self.eps * (x * x).sum(-1)
-        return V, ds[..., None] * (grad_g[:, :-1] - grad0) + 2.0 * self.eps * x
+        V = s + self.eps * (y * y).sum(-1)
+        grad_v = ds[..., None] * (grad_g[:, :-1] - grad0) + 2.0 * self.eps * y
+        if saved is None:
+            return V, grad_v
+        # back to x through J_φᵀ; the goal's row of the warp's record adds nothing
+        return V, self.warp.vjp(torch.cat([grad_v, torch.zeros_like(grad_v[:, :1])], 1), saved)[:, :-1]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """f (models, n, dim) at the rows of x (n, dim)."""

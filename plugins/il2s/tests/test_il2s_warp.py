@@ -1,0 +1,103 @@
+"""The warped Lyapunov function (``IL2S(warp_layers=...)``): V on learned coordinates φ(x) is a Lyapunov
+function with the gradient it claims, both query paths compute the trained module, a warped model survives
+its file, and a plain model is what it was before warps."""
+
+import numpy as np
+import pytest
+import torch
+
+from dsbench.lasa import load_shape
+from dsbench_il2s.inference import QueryPath
+from dsbench_il2s.learner import IL2S, _export
+from dsbench_il2s.networks import StableDynamics
+
+WARP = dict(warp_layers=3, warp_width=8, warp_bound=1.0)
+
+
+def _bent(dim, anchor, seed=0, damping=0.1):
+    """A warped model in float64 whose coupling layers are far from the identity."""
+    torch.manual_seed(seed)
+    model = StableDynamics(dim, (16, 16), (8, 8), alpha=0.25, eps=0.01, d=0.1, kind="smooth_relu",
+                           anchors=(anchor,), beta=0.5, damping=damping, **WARP).double()
+    with torch.no_grad():
+        for p in [*model.warp.W2, *model.warp.b2]:
+            p.normal_(0.0, 0.5)
+    return model
+
+
+@pytest.mark.parametrize("dim, anchor", [(1, "tangent"), (2, "tangent"), (2, "value"), (3, "tangent"), (6, "value")])
+def test_warped_v_is_a_lyapunov_function_with_its_gradient(dim, anchor):
+    model = _bent(dim, anchor)
+    x = (torch.randn(300, dim, dtype=torch.float64) * 2).requires_grad_(True)
+    V, grad_v = model.lyapunov(x)
+    assert torch.allclose(grad_v[0], torch.autograd.grad(V.sum(), x)[0], atol=1e-12)  # the vjp is J_φᵀ
+    assert (V > 0).all()
+    zero = torch.zeros(1, dim, dtype=torch.float64)
+    assert model.lyapunov(zero)[0].item() == 0.0 and model(zero).abs().max().item() == 0.0
+    f = model(x.detach())
+    V, grad_v = model.lyapunov(x.detach())
+    assert ((grad_v * f).sum(-1) + 0.25 * V).max().item() <= 1e-12  # the certificate V̇ ≤ −αV
+
+
+@pytest.mark.parametrize("dim, anchor, damping", [(2, "tangent", 0.1), (2, "value", 0.0), (3, "tangent", 0.1),
+                                                  (6, "value", 0.1)])
+def test_both_query_paths_compute_the_module(dim, anchor, damping):
+    model = _bent(dim, anchor, seed=1, damping=damping)
+    scale = np.linspace(1.0, 3.0, dim)
+    state = {**_export(model, 0, scale), "damping_start": np.array(0.0), "beta": np.array(0.5),
+             "anchor_tangent": np.array(anchor == "tangent")}
+    path = QueryPath(state, alpha=0.25, eps=0.01, d=0.1, kind="smooth_relu", damping=damping, anchor=anchor)
+    rng = np.random.default_rng(0)
+    for n in (9, 200):  # the compiled loop, then the vectorised batch
+        x = rng.normal(size=(n, dim)) * 3
+        x[4] = 0.0
+        xt = torch.from_numpy(x / scale).requires_grad_(True)
+        V, grad_v = model.lyapunov(xt)
+        with torch.no_grad():
+            f = model(xt.detach())[0].numpy() * scale
+        parts = path.parts(x)
+        tol = 1e-12 * max(1.0, np.abs(f).max())
+        assert np.abs(parts["f"] - f).max() <= tol and np.abs(path.predict(x) - f).max() <= tol
+        np.testing.assert_allclose(parts["V"], V[0].detach().numpy(), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(parts["grad_V"], grad_v[0].detach().numpy() / scale, rtol=1e-10, atol=1e-13)
+        assert not parts["f"][4].any() and parts["V"][4] == 0.0  # the goal stays an exact equilibrium
+
+
+@pytest.fixture(scope="module")
+def warped():
+    demos = load_shape("GShape")
+    return demos, IL2S(epochs=30, subsample=10, far_field="free", candidates=1, checkpoints=1, seed=0,
+                       **WARP).fit(demos)
+
+
+def test_a_warped_fit_trains_phi_converges_and_survives_its_file(warped, tmp_path):
+    demos, model = warped
+    state = model.state_dict()
+    assert int(state["warp_layers"]) == 3
+    assert max(np.abs(state[f"warp{k}_W2"]).max() for k in range(3)) > 0  # φ left the identity
+    assert not model.predict(np.zeros((1, 2))).any() and model.lyapunov(np.zeros((1, 2)))[0] == 0.0
+    starts = np.stack([d.x[0] for d in demos])
+    x = starts.copy()
+    for _ in range(4000):  # certified: every demo start comes home
+        x = x + 0.02 * model.predict(x)
+    assert np.linalg.norm(x, axis=1).max() < 0.01 * np.linalg.norm(starts, axis=1).min()
+    loaded = IL2S.load(model.save(tmp_path / "warped.npz"))  # the file alone rebuilds φ, whatever the params
+    probe = np.random.default_rng(3).normal(size=(100, 2)) * 30
+    assert np.array_equal(loaded.predict(probe), model.predict(probe))
+    assert np.array_equal(loaded.lyapunov(probe[:5]), model.lyapunov(probe[:5]))
+
+
+def test_the_warp_shapes_v_and_a_plain_fit_holds_none(warped):
+    demos, model = warped
+    plain = IL2S(epochs=30, subsample=10, far_field="free", candidates=1, checkpoints=1, seed=0).fit(demos)
+    assert not any(k.startswith("warp") for k in plain.state_dict())
+    # the same initialisation (φ drawn after the networks), and the warp changed what was learned
+    probe = np.random.default_rng(4).normal(size=(50, 2)) * 30
+    assert not np.allclose(plain.lyapunov(probe), model.lyapunov(probe))
+
+
+@pytest.mark.parametrize("params", [dict(warp_layers=-1), dict(warp_layers=2, warp_width=0),
+                                    dict(warp_layers=2, warp_bound=0.0)])
+def test_bad_warp_settings_are_refused_before_training(params):
+    with pytest.raises(ValueError, match="warp_"):
+        IL2S(**params)._check_params()
