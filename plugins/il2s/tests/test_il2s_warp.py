@@ -8,7 +8,7 @@ import torch
 
 from dsbench.lasa import load_shape
 from dsbench_il2s.inference import QueryPath
-from dsbench_il2s.learner import IL2S, _export
+from dsbench_il2s.learner import IL2S, _export, _initialise
 from dsbench_il2s.networks import StableDynamics
 
 WARP = dict(warp_layers=3, warp_width=8, warp_bound=1.0)
@@ -91,9 +91,24 @@ def test_the_warp_shapes_v_and_a_plain_fit_holds_none(warped):
     demos, model = warped
     plain = IL2S(epochs=30, subsample=10, far_field="free", candidates=1, checkpoints=1, seed=0).fit(demos)
     assert not any(k.startswith("warp") for k in plain.state_dict())
-    # the same initialisation (φ drawn after the networks), and the warp changed what was learned
+    # the warp changed what was learned
     probe = np.random.default_rng(4).normal(size=(50, 2)) * 30
     assert not np.allclose(plain.lyapunov(probe), model.lyapunov(probe))
+
+
+def test_phi_is_drawn_after_the_networks_so_their_initial_weights_do_not_move():
+    common = dict(alpha=0.25, eps=0.01, d=0.1, kind="smooth_relu", anchors=("tangent", "value") * 2)
+    plain = StableDynamics(2, (16, 16), (8, 8), **common)
+    warped = StableDynamics(2, (16, 16), (8, 8), **common, **WARP)
+    for model in (plain, warped):
+        _initialise(model, [0, 0, 1, 1], seed=3)
+    for mine, theirs in zip([*plain.nominal.parameters(), *plain.icnn.parameters()],
+                            [*warped.nominal.parameters(), *warped.icnn.parameters()], strict=True):
+        assert torch.equal(mine, theirs)
+    # φ itself per initialisation: copies of one initialisation share it, the two initialisations differ
+    W1 = warped.warp.W1[0]
+    assert torch.equal(W1[0], W1[1]) and not torch.equal(W1[0], W1[2])
+    assert all(not p.any() for p in [*warped.warp.W2, *warped.warp.b2])  # the identity at the start
 
 
 @pytest.mark.parametrize("params", [dict(warp_layers=-1), dict(warp_layers=2, warp_width=0),
