@@ -24,6 +24,7 @@ score best at mid-training train to the end (``survivors``, ``halving``: success
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -51,6 +52,13 @@ GUIDE_BOX, GUIDE_BALL, GUIDE_SEED = 1.5, 1.25, 20261215
 #: DECAY_STEPS of them), the first that brings every probe home (``_faster_decay``)
 DECAY_FACTOR, DECAY_STEPS = 1.25, 8
 FAR_FIELDS = ("auto", "free", "guided")
+
+#: ``compile="auto"`` compiles the training step (torch.compile) for a fit of at least COMPILE_STEPS Adam steps:
+#: compiled, a step of the default fit costs about 0.6 of an eager one (lasa/GShape: 5.0 -> 3.1 ms, with a warp
+#: 7.4 -> 4.1), but each of the four or so graphs a fit traces (copies x batch sizes) costs about 0.6 s to load
+#: from the machine's compile cache and some 15 s to compile the first time on a machine; a short fit (the
+#: tests') trains eagerly. A fit records how it trained (``trained_compiled`` in its state).
+COMPILE_STEPS, COMPILES = 1000, ("auto", True, False)
 
 #: the decay rates a candidate is also scored with (``decay_rates`` of them): α·RATE_FACTOR, α·RATE_FACTOR², ...
 RATE_FACTOR = math.sqrt(2.0)
@@ -117,6 +125,10 @@ class IL2S(Learner):
                   the projection; the certificate is unchanged. 0 (the default): V on x itself
     warp_width    tanh units of each coupling layer's network
     warp_bound    bound on each coupling layer's log-scale (φ stays a proper diffeomorphism)
+    compile       compile the training step with torch.compile (True), train eagerly (False), or "auto":
+                  compiled for a fit of at least COMPILE_STEPS steps when a C++ compiler is found. The
+                  two round differently, and training is chaotic, so a compiled fit is another fit of the
+                  same distribution, not the eager one's bits
 
     The projection can be evaluated with any rate α' ≥ α: V̇ ≤ −α'V − βε‖x‖² is then enforced, a
     stronger certificate. Each copy's best checkpoint is scored at α·√2ᵏ (k ≤ ``decay_rates``) and
@@ -159,6 +171,7 @@ class IL2S(Learner):
         "warp_layers": "coupling layers of the learned coordinates φ that V is built on (0: V on x itself)",
         "warp_width": "tanh units of each coupling layer of φ",
         "warp_bound": "bound on each coupling layer's log-scale",
+        "compile": "compile the training step: true, false, or auto (fits of at least 1000 steps, if a C++ compiler is found)",
     }
 
     def __init__(
@@ -191,6 +204,7 @@ class IL2S(Learner):
         warp_layers: int = 0,
         warp_width: int = 16,
         warp_bound: float = 1.0,
+        compile: str | bool = "auto",
     ):
         self.alpha = alpha
         self.beta = beta
@@ -219,6 +233,7 @@ class IL2S(Learner):
         self.warp_layers = warp_layers
         self.warp_width = warp_width
         self.warp_bound = warp_bound
+        self.compile = compile
 
     # -- training ---------------------------------------------------------------------------
     @classmethod
@@ -229,6 +244,8 @@ class IL2S(Learner):
         import torch
 
         torch.optim.Adam([torch.zeros(1, requires_grad=True)], fused=True)
+        if _compiler_found():  # and torch.compile's first use in a process, which imports inductor (about 1 s)
+            torch.compile(_warm_graph, dynamic=False, fullgraph=True)(torch.ones(2))
         # and the query path's compiled kernels, loaded from numba's cache (0.6-0.8 s), which a fit's selection
         # calls first: a model of one unit per network has their types (the layers are packed in one vector)
         tiny = {"fc_layers": np.array(1), "fc0_w": np.eye(2), "fc0_b": np.zeros(2), "icnn_widths": np.array([1]),
@@ -258,6 +275,10 @@ class IL2S(Learner):
             raise ValueError(f"decay_rates must be >= 0 (0: the parameter alpha alone), got {self.decay_rates}")
         if int(self.warp_layers) < 0:
             raise ValueError(f"warp_layers must be >= 0 (0: no warp), got {self.warp_layers}")
+        if not (self.compile == "auto" or self.compile is True or self.compile is False):
+            raise ValueError(f"compile must be one of {COMPILES}, got {self.compile!r}")
+        if self.compile is True and not _compiler_found():
+            raise ValueError("compile=True needs a C++ compiler (torch.compile's CPU backend), and none was found")
         if int(self.warp_layers) and (int(self.warp_width) < 1 or not float(self.warp_bound) > 0):
             raise ValueError(f"warp_width must be a positive integer and warp_bound > 0, got {self.warp_width}, "
                              f"{self.warp_bound}")
@@ -360,6 +381,7 @@ class IL2S(Learner):
                 exported = [None] * len(plan)
                 for position, k in enumerate(run.live):
                     exported[k] = {**_export(model, position, scale), "damping_start": np.array(start),
+                                   "trained_compiled": np.array(run.compiled),
                                    "beta": np.array(float(self.beta)), "anchor_tangent": np.array(plan[k][1] == "tangent")}
                 now = [np.nan if e is None else _reproduction_error(self._query_path(e), demos) for e in exported]
                 if event in marks:
@@ -526,6 +548,15 @@ class _Training:
         self.opt = torch.optim.Adam(model.parameters(), lr=float(params.lr), fused=True)
         self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=steps, eta_min=float(params.lr) / 100)
         self.history = np.full((len(model.anchors), int(params.epochs)), np.nan)  # per copy, mean loss per epoch
+        self.compiled = _compiles(params.compile, steps)
+        self.loss = _losses
+        if self.compiled:
+            # a fresh start for dynamo's in-process caches (the compiled code comes from the disk cache): the graphs
+            # of an earlier fit would count towards its recompile limit, past which it silently runs eagerly, and a
+            # fit's result would depend on the fits its process ran before
+            torch._dynamo.reset()
+            # static shapes (one graph per batch size and copy count), no graph breaks: all of the step or an error
+            self.loss = torch.compile(_losses, dynamic=False, fullgraph=True)
         self.live = list(range(len(model.anchors)))  # the copies still training, in the model's order
         self.done = 0
 
@@ -536,6 +567,7 @@ class _Training:
         params = list(self.model.parameters())
         moments = [{name: value for name, value in self.opt.state[p].items()} for p in params]
         self.model.keep(positions)
+        self.opt.zero_grad(set_to_none=True)  # gradients of the old shape would not fit the cut parameters
         index = np.asarray(positions)
         for p, state in zip(params, moments):  # Adam's step count is shared; its moments are per copy
             for name in ("exp_avg", "exp_avg_sq"):
@@ -552,8 +584,7 @@ class _Training:
             total = torch.zeros(len(model.anchors), dtype=torch.float64)
             for k in range(self.per_epoch):
                 idx = order[k * batch : (k + 1) * batch]
-                err = model(X[idx]) - Y[idx]
-                losses = self.weight * (err * err).sum(-1).mean(-1)  # one per copy
+                losses = self.loss(model, X[idx], Y[idx], self.weight)
                 self.opt.zero_grad(set_to_none=True)
                 losses.sum().backward()  # copies share no weights: each gets its own gradient
                 self.opt.step()
@@ -564,6 +595,34 @@ class _Training:
             bar.update()
             bar.set_postfix(loss=f"{np.nanmin(self.history[:, self.done]):.4g}", refresh=False)
             self.done += 1
+
+
+def _losses(model, X, Y, weight: float):
+    """Each copy's weighted mean squared velocity error on the batch (X, Y): what a training step minimises."""
+    err = model(X) - Y
+    return weight * (err * err).sum(-1).mean(-1)
+
+
+def _warm_graph(x):
+    return x * 2.0
+
+
+def _compiles(setting, steps: int) -> bool:
+    """Whether a training of ``steps`` Adam steps under ``IL2S(compile=setting)`` runs compiled."""
+    return setting is True or (setting == "auto" and steps >= COMPILE_STEPS and _compiler_found())
+
+
+@functools.cache
+def _compiler_found() -> bool:
+    """Whether torch.compile's CPU backend finds the C++ compiler it builds its kernels with."""
+    import shutil
+
+    from torch._inductor import cpp_builder
+
+    try:
+        return shutil.which(cpp_builder.get_cpp_compiler()) is not None
+    except Exception:  # inductor raises when no compiler it knows is installed
+        return False
 
 
 def _initialise(model, inits: list[int], seed: int) -> None:

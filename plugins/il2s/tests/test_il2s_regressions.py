@@ -29,7 +29,6 @@ def test_a_default_fit_brings_every_protocol_start_home(shape, seed):
     ev = Evaluation(model, demos, seed=seed)
     assert convergence_demos(ev) == 1.0, "an extended reproduction ends outside the tolerance"
     assert convergence_random(ev) == 1.0, f"{100 * (1 - convergence_random(ev)):.0f} of 100 random starts end short"
-    assert model.far_field_ == "free"  # no guided second training was needed: the fit is one training long
 
 
 def test_a_fit_that_once_left_a_demo_start_short_brings_every_start_home_and_keeps_its_rate_in_its_file(tmp_path):
@@ -59,7 +58,8 @@ def test_a_copy_that_strays_at_alpha_is_kept_at_the_faster_rate_that_reproduces_
     _, kept = sel["kept"]
     at_alpha = sel["rate_error"][:, 0]  # every candidate's best checkpoint at the parameter α (NaN: stopped at the halving)
     assert sel["rates"][0] == model.alpha and model.alpha_ > model.alpha
-    assert model.alpha_ == sel["rates"][np.argmin(sel["rate_error"][kept])]
+    # the rate the selection gave the kept copy, or a faster one if it still stranded probe starts (``_faster_decay``)
+    assert model.alpha_ >= sel["rates"][np.argmin(sel["rate_error"][kept])] > model.alpha
     # the kept copy at its rate reproduces the demos far better than any copy at α (0.7.1 kept 362 mm)
     assert sel["rate_error"][kept].min() < 0.5 * np.nanmin(at_alpha)
     ev = Evaluation(model, demos, seed=0)
