@@ -538,7 +538,9 @@ class _Training:
         import torch
 
         self.model = model
-        self.X, self.Y, self.weight = X, Y, weight
+        # a tensor, not a float: a compiled graph would take a float as a constant, and each data set's weight
+        # would then compile a graph of its own instead of reusing the machine's cached one
+        self.X, self.Y, self.weight = X, Y, torch.tensor(weight, dtype=X.dtype)
         self.gen = torch.Generator().manual_seed(int(params.seed))
         n = len(X)
         self.batch = min(int(params.batch_size), n)
@@ -584,7 +586,11 @@ class _Training:
             total = torch.zeros(len(model.anchors), dtype=torch.float64)
             for k in range(self.per_epoch):
                 idx = order[k * batch : (k + 1) * batch]
-                losses = self.loss(model, X[idx], Y[idx], self.weight)
+                xb, yb = X[idx], Y[idx]
+                if self.compiled:  # one graph for every batch size (a guided fit's last batch varies by shape)
+                    torch._dynamo.mark_dynamic(xb, 0)
+                    torch._dynamo.mark_dynamic(yb, 0)
+                losses = self.loss(model, xb, yb, self.weight)
                 self.opt.zero_grad(set_to_none=True)
                 losses.sum().backward()  # copies share no weights: each gets its own gradient
                 self.opt.step()
