@@ -39,8 +39,10 @@ TRAIN_DTYPE = "float32"
 
 #: the probe starts of ``_returns_home``: how many (at least ``inference.BATCH``, so they take the
 #: vectorised path), from a box how much larger than the demos', drawn with which seed; and how
-#: many of the protocol's time steps one Euler step of the check spans
-PROBES, PROBE_BOX, PROBE_SEED, PROBE_STRIDE = 64, 1.5, 20261213, 4
+#: many of the protocol's time steps one Euler step of the check spans. 256 since 0.12: a region that strands 2 % of
+#: the box escapes 64 probes 27 % of the time (0.98⁶⁴), 256 under 1 %; compiled lasa/Multi_Models_4 seed 1 brought all
+#: 64 home and left 1.9 % of 256 (and 3 of the protocol's 100 random starts) short, lasa/Leaf_2 seed 2 0.4 % (6 of 100)
+PROBES, PROBE_BOX, PROBE_SEED, PROBE_STRIDE = 256, 1.5, 20261213, 4
 
 #: the guide points of a guided fit (``far_field``): drawn half from the protocol's box (the demos'
 #: box enlarged GUIDE_BOX times) and half from the ball round the goal of GUIDE_BALL times the

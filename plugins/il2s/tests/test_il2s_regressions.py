@@ -22,7 +22,9 @@ from dsbench.lasa import load_shape
 from dsbench_il2s.learner import IL2S
 
 
-@pytest.mark.parametrize("shape, seed", [("Sharpc", 0)])
+# lasa/Multi_Models_4 seed 1, compiled (0.12): its kept model brought all 64 probe starts of 0.11's check home and
+# left 3 of the protocol's 100 random starts short; 256 probes see the 1.9 % of the box it strands
+@pytest.mark.parametrize("shape, seed", [("Sharpc", 0), ("Multi_Models_4", 1)])
 def test_a_default_fit_brings_every_protocol_start_home(shape, seed):
     demos = load_shape(shape)
     model = IL2S(seed=seed).fit(demos)
