@@ -28,12 +28,14 @@ leaderboard: env
 	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/heldout -o leaderboards/lasa-heldout.md && \
 	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/heldout --format csv -o leaderboards/lasa-heldout.csv && exit $$status
 
-# every core for the tests, then the real-time ones (the ur_rtde emulator's) alone on a quiet machine; these race
+# every core for the tests (one BLAS thread per worker: conftest.py; worksteal: a worker that runs dry takes
+# queued tests from the other, so no long fit is left to run alone at the end), then the real-time ones (the
+# ur_rtde emulator's) alone on a quiet machine; these race
 # an emulator process at 500 Hz on a shared machine, so a failure is run again up to four times (a defect fails all
 # five): on the 2-core VM on 2026-12-22 the grasp emulator test needed three tries at 907bb25 and failed three in a
 # row at 41a8b0c (neither touched the emulator or its LinearDS model), and passed at once when run alone
 test: env
-	status=0; $(BIN)/python -m pytest -q -n $(JOBS) -m "not realtime" tests $(addsuffix tests,$(PLUGINS)) || status=$$?; \
+	status=0; $(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal -m "not realtime" tests $(addsuffix tests,$(PLUGINS)) || status=$$?; \
 	$(BIN)/python -m pytest -q -rR -m realtime --reruns 4 tests $(addsuffix tests,$(PLUGINS)) || status=$$?; exit $$status
 
 # the report's browser test (tests/test_report_browser.py) drives the system's headless Chromium through

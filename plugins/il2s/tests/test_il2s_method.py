@@ -220,7 +220,13 @@ def test_training_reduces_the_loss_and_keeps_its_history(trained):
     assert hist[-5:].mean() < 0.5 * hist[:5].mean()
 
 
-def test_relu_ablation_runs_the_same_path_and_is_not_c1(gshape):
+def test_relu_ablation_runs_the_same_path_and_is_not_c1(gshape, monkeypatch):
+    from dsbench_il2s import learner
+
+    # the 60-epoch ReLU fit strands probe starts at every rate: the faster-decay search would roll all 500-odd
+    # of them out for the whole horizon at each of its rates (about 90 of this test's 100 s), which is not what
+    # it is about
+    monkeypatch.setattr(learner, "DECAY_STEPS", 0)
     grads = {}
     line = np.linspace([-3.0, -2.0], [3.0, 2.5], 20_001)  # a segment through the goal region
     for kind in ("smooth_relu", "relu"):
