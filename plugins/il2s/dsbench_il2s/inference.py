@@ -225,6 +225,10 @@ def _goal(theta, layout, work):
     out[2 * dim] = g0
 
 
+# The work array, the kernels' scratch (one per QueryPath, reused by every call), is laid out here and nowhere
+# else: the networks' part (``_scratch``), then the row's vectors (``_row_scratch``), then a warp's
+# (``_warp_scratch``); ``work_size`` is its length.
+
 @numba.njit(**_JIT)
 def _scratch(work, layout):
     """Views of the work array: a, b (widest FCNN layer), z, σ', δ (Σ ICNN widths)."""
@@ -234,14 +238,30 @@ def _scratch(work, layout):
 
 
 @numba.njit(**_JIT)
+def _row_scratch(work, layout):
+    """Views of the work array after the networks' part, dim each: the normalised state xn, h(xn), ∇g, and
+    f̂ and ∇V of the row (``_predict``'s; ``_evaluate`` writes them into its outputs instead)."""
+    dim, at = layout[_DIM], 2 * layout[_WIDE] + 3 * layout[_TOTAL]
+    return (work[at: at + dim], work[at + dim: at + 2 * dim], work[at + 2 * dim: at + 3 * dim],
+            work[at + 3 * dim: at + 4 * dim], work[at + 4 * dim: at + 5 * dim])
+
+
+@numba.njit(**_JIT)
 def _warp_scratch(work, layout):
-    """Views of the work array after the plain path's: y, J_φᵀ's argument (dim each), the per-layer record of
+    """Views of the work array after the row's: y, J_φᵀ's argument (dim each), the per-layer record of
     the forward pass (``_warp_forward``), q (2 dim), r (width)."""
     dim, width = layout[_DIM], layout[_WWIDTH]
     at = 2 * layout[_WIDE] + 3 * layout[_TOTAL] + 5 * dim
     cache = work[at + 2 * dim: at + 2 * dim + layout[_NWARP] * (3 * dim + width)]
     end = at + 2 * dim + cache.shape[0]
     return work[at: at + dim], work[at + dim: at + 2 * dim], cache, work[end: end + 2 * dim], work[end + 2 * dim: end + 2 * dim + width]
+
+
+def work_size(layout: np.ndarray) -> int:
+    """The work array's length for a packed model's ``layout`` (the sum of the three functions' views)."""
+    dim, width, layers = int(layout[_DIM]), int(layout[_WWIDTH]), int(layout[_NWARP])
+    warp = 4 * dim + width + layers * (3 * dim + width) if layers else 0
+    return 2 * int(layout[_WIDE]) + 3 * int(layout[_TOTAL]) + 5 * dim + warp
 
 
 @numba.njit(**_JIT)
@@ -326,8 +346,7 @@ def _row(x, r, theta, layout, work, fhat, grad_v):
     alpha, eps, d, damping, start, beta = p[_ALPHA], p[_EPS], p[_D], p[_DAMPING], p[_START], p[_BETA]
     smooth = p[_SMOOTH] > 0.0
     a, b, z, s, delta = _scratch(work, layout)
-    rest = work[2 * layout[_WIDE] + 3 * layout[_TOTAL]:]
-    xn, h, grad = rest[:dim], rest[dim: 2 * dim], rest[2 * dim: 3 * dim]
+    xn, h, grad, _, _ = _row_scratch(work, layout)
     h0, grad0, g0 = goal[:dim], goal[dim: 2 * dim], goal[2 * dim]
     nx = 0.0
     at_goal = True
@@ -372,7 +391,7 @@ def _warped_row(xn, nx, h, theta, layout, work, fhat, grad_v):
     alpha, eps, d, damping, start, beta = p[_ALPHA], p[_EPS], p[_D], p[_DAMPING], p[_START], p[_BETA]
     smooth = p[_SMOOTH] > 0.0
     a, b, z, s, delta = _scratch(work, layout)
-    grad = work[2 * layout[_WIDE] + 3 * layout[_TOTAL] + 2 * dim: 2 * layout[_WIDE] + 3 * layout[_TOTAL] + 3 * dim]
+    _, _, grad, _, _ = _row_scratch(work, layout)
     y, gy, cache, q, r = _warp_scratch(work, layout)
     h0, grad0, g0, y0 = goal[:dim], goal[dim: 2 * dim], goal[2 * dim], goal[2 * dim + 1:]
     _warp_forward(xn, theta, layout, p[_BOUND], y, cache)
@@ -407,8 +426,7 @@ def _predict(x, theta, layout, work, f):
     """f at the rows of x, data units in and out: the control loop's path (nothing else is written)."""
     dim = layout[_DIM]
     scale = _header(theta, dim)[2]
-    tail = work[2 * layout[_WIDE] + 3 * layout[_TOTAL] + 3 * dim:]
-    fhat, grad_v = tail[:dim], tail[dim: 2 * dim]
+    _, _, _, fhat, grad_v = _row_scratch(work, layout)
     for r in range(x.shape[0]):
         _, c, at_goal = _row(x, r, theta, layout, work, fhat, grad_v)
         for j in range(dim):
@@ -500,9 +518,7 @@ class QueryPath:
                                         self.warp)
         # scratch of the compiled kernels, reused by every call: they hold the GIL (no nogil), so two
         # threads never run them on one model at once
-        width = self.layout[_WWIDTH]
-        self.work = np.empty(2 * self.layout[_WIDE] + 3 * self.layout[_TOTAL] + 5 * self.dim
-                             + (4 * self.dim + width + layers * (3 * self.dim + width) if layers else 0))
+        self.work = np.empty(work_size(self.layout))
         # the goal's own terms h(0), ∇g(0), g(0) are functions of the final weights: computed once here
         # (when a model is fitted or loaded, never before training), not on every call
         _goal(self.theta, self.layout, self.work)
@@ -559,16 +575,16 @@ class QueryPath:
         V = sig + eps * ny
         fhat = h - h0 - kappa[:, None] * Xn
         grad_v = dsig[:, None] * (grad - grad0) + 2.0 * eps * Y
+        at_goal = ~x.any(axis=1)
         if warp is not None:
             grad_v = self._warp_vjp(grad_v, warp)
             # at the goal φ(0) − y₀ and g(φ(0)) − g(y₀) are 0 exactly in the kernel, not through BLAS
-            at_goal = ~x.any(axis=1)
             V[at_goal], grad_v[at_goal] = 0.0, 0.0
         norm2 = np.einsum("ij,ij->i", grad_v, grad_v)
         viol = np.maximum(np.einsum("ij,ij->i", grad_v, fhat) + alpha * V + self.params[_BETA] * eps * nx, 0.0)
         c = np.divide(viol, norm2, out=np.zeros(n), where=norm2 > 0.0)
         f = (fhat - c[:, None] * grad_v) * self.scale
-        f[~x.any(axis=1)] = 0.0  # the goal stays an exact equilibrium whatever BLAS rounds
+        f[at_goal] = 0.0  # the goal stays an exact equilibrium whatever BLAS rounds
         return f, fhat * self.scale, V, grad_v / self.scale, c[:, None] * grad_v * self.scale
 
     def _goal_terms(self):

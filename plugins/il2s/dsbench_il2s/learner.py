@@ -57,9 +57,10 @@ FAR_FIELDS = ("auto", "free", "guided")
 
 #: ``compile="auto"`` compiles the training step (torch.compile) for a fit of at least COMPILE_STEPS Adam steps:
 #: compiled, a step of the default fit costs about 0.6 of an eager one (lasa/GShape: 5.0 -> 3.1 ms, with a warp
-#: 7.4 -> 4.1), but each of the four or so graphs a fit traces (copies x batch sizes) costs about 0.6 s to load
-#: from the machine's compile cache and some 15 s to compile the first time on a machine; a short fit (the
-#: tests') trains eagerly. A fit records how it trained (``trained_compiled`` in its state).
+#: 7.4 -> 4.1), but each graph a fit traces (one per number of copies still training: the batch dimension is
+#: dynamic) costs about 0.6 s to load from the machine's compile cache and some 15 s to compile the first time
+#: on a machine; a short fit (the tests') trains eagerly. A fit records how it trained (``trained_compiled`` in
+#: its state).
 COMPILE_STEPS, COMPILES = 1000, ("auto", True, False)
 
 #: the decay rates a candidate is also scored with (``decay_rates`` of them): α·RATE_FACTOR, α·RATE_FACTOR², ...
@@ -173,7 +174,8 @@ class IL2S(Learner):
         "warp_layers": "coupling layers of the learned coordinates φ that V is built on (0: V on x itself)",
         "warp_width": "tanh units of each coupling layer of φ",
         "warp_bound": "bound on each coupling layer's log-scale",
-        "compile": "compile the training step: true, false, or auto (fits of at least 1000 steps, if a C++ compiler is found)",
+        "compile": "compile the training step: true, false, or auto (fits of at least "
+                   f"{COMPILE_STEPS} steps, if a C++ compiler is found)",
     }
 
     def __init__(
@@ -277,7 +279,8 @@ class IL2S(Learner):
             raise ValueError(f"decay_rates must be >= 0 (0: the parameter alpha alone), got {self.decay_rates}")
         if int(self.warp_layers) < 0:
             raise ValueError(f"warp_layers must be >= 0 (0: no warp), got {self.warp_layers}")
-        if not (self.compile == "auto" or self.compile is True or self.compile is False):
+        # True and False by identity: 1 == True, and _compiles would train a fit with compile=1 eagerly
+        if not any(self.compile is c if isinstance(c, bool) else self.compile == c for c in COMPILES):
             raise ValueError(f"compile must be one of {COMPILES}, got {self.compile!r}")
         if self.compile is True and not _compiler_found():
             raise ValueError("compile=True needs a C++ compiler (torch.compile's CPU backend), and none was found")
@@ -559,7 +562,8 @@ class _Training:
             # of an earlier fit would count towards its recompile limit, past which it silently runs eagerly, and a
             # fit's result would depend on the fits its process ran before
             torch._dynamo.reset()
-            # static shapes (one graph per batch size and copy count), no graph breaks: all of the step or an error
+            # static weight shapes (one graph per number of copies), the batch dimension dynamic (marked in
+            # ``train``), no graph breaks: all of the step or an error
             self.loss = torch.compile(_losses, dynamic=False, fullgraph=True)
         self.live = list(range(len(model.anchors)))  # the copies still training, in the model's order
         self.done = 0
@@ -605,8 +609,9 @@ class _Training:
             self.done += 1
 
 
-def _losses(model, X, Y, weight: float):
-    """Each copy's weighted mean squared velocity error on the batch (X, Y): what a training step minimises."""
+def _losses(model, X, Y, weight):
+    """Each copy's weighted mean squared velocity error on the batch (X, Y): what a training step minimises.
+    ``weight`` is a 0-d tensor (``_Training``), so that a compiled graph does not bake it in as a constant."""
     err = model(X) - Y
     return weight * (err * err).sum(-1).mean(-1)
 
