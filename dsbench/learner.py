@@ -42,6 +42,10 @@ class Learner:
     certified: ClassVar[bool] = False
     #: one line per hyperparameter, shown by ``dsbench learners --params``
     param_docs: ClassVar[dict[str, str]] = {}
+    #: the values of a hyperparameter that takes one of a fixed set, checked instead of its default's type: the
+    #: set may mix types (IL2S's ``compile``: "auto", True or False, which a run file or ``-p`` writes as
+    #: "auto", true or false)
+    param_choices: ClassVar[dict[str, tuple]] = {}
 
     # -- parameters -------------------------------------------------------------------------
     @classmethod
@@ -66,7 +70,11 @@ class Learner:
         defaults = cls.param_defaults()
         label = cls.name or cls.__name__
         for key, value in params.items():
-            if key in defaults and (want := _type_mismatch(value, defaults[key])):
+            if key in cls.param_choices:
+                if not is_choice(value, cls.param_choices[key]):
+                    raise DsbenchError(f"learner {label!r}: parameter {key} must be one of "
+                                       f"{_choices_text(cls.param_choices[key])}, got {value!r}")
+            elif key in defaults and (want := _type_mismatch(value, defaults[key])):
                 raise DsbenchError(f"learner {label!r}: parameter {key} must be {want} like its default "
                                    f"{defaults[key]!r}, got {value!r}")
         try:
@@ -212,6 +220,17 @@ def _jsonable(params: dict) -> dict:
         json.dumps(value)  # raises TypeError on a parameter that cannot live in a model file
         out[key] = value
     return out
+
+
+def is_choice(value, choices: tuple) -> bool:
+    """Whether ``value`` is one of ``choices``, true and false by identity (1 == True in Python, and a learner
+    that tests ``value is True`` would read 1 as neither)."""
+    return any(value is c if isinstance(c, bool) or isinstance(value, bool) else value == c for c in choices)
+
+
+def _choices_text(choices: tuple) -> str:
+    """The choices as a run file writes them: "auto", true, false."""
+    return ", ".join(json.dumps(c) for c in choices)
 
 
 def _type_mismatch(value, default) -> str | None:

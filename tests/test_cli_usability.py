@@ -224,3 +224,17 @@ def test_fit_and_run_show_progress_in_a_log_and_q_silences_it(cli, tmp_path, toy
     res = cli("run", "-l", "decay", "-d", toy_dataset, "-s", "0", "--results", tmp_path / "r", env=env)
     assert res.returncode == 0, res.stderr
     assert "0/1 jobs done ... " in res.stderr
+
+
+def test_a_parameter_with_choices_takes_any_of_them_through_dash_p_and_refuses_the_rest(capsys, tmp_path,
+                                                                                        toy_dataset, monkeypatch):
+    from dsbench.baseline import LinearDS
+    from dsbench.learner import is_choice
+
+    # a choice set mixing a string and bools, as IL2S's compile, checked instead of the default's type (here an
+    # integer's): 1 is refused although 1 == True in Python
+    monkeypatch.setattr(LinearDS, "param_choices", {"max_iter": ("auto", True, False)}, raising=False)
+    assert is_choice(True, ("auto", True)) and not is_choice(1, ("auto", True)) and not is_choice(True, (1, "a"))
+    one_error_line(in_process(capsys, "run", "-l", "linear", "-d", toy_dataset, "-p", "linear.max_iter=1",
+                              "--results", tmp_path / "r"), 'parameter max_iter must be one of "auto", true, false, got 1')
+    assert not (tmp_path / "r").exists()

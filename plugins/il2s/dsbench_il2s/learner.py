@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from dsbench.learner import Learner
+from dsbench.learner import Learner, is_choice
 
 from dsbench_il2s.inference import ANCHORS, WARP_WEIGHTS, QueryPath
 
@@ -177,6 +177,7 @@ class IL2S(Learner):
         "compile": "compile the training step: true, false, or auto (fits of at least "
                    f"{COMPILE_STEPS} steps, if a C++ compiler is found)",
     }
+    param_choices = {"compile": COMPILES}  # a run file's "auto", true or false (the default alone is a string)
 
     def __init__(
         self,
@@ -279,8 +280,7 @@ class IL2S(Learner):
             raise ValueError(f"decay_rates must be >= 0 (0: the parameter alpha alone), got {self.decay_rates}")
         if int(self.warp_layers) < 0:
             raise ValueError(f"warp_layers must be >= 0 (0: no warp), got {self.warp_layers}")
-        # True and False by identity: 1 == True, and _compiles would train a fit with compile=1 eagerly
-        if not any(self.compile is c if isinstance(c, bool) else self.compile == c for c in COMPILES):
+        if not is_choice(self.compile, COMPILES):  # True and False by identity: _compiles reads 1 as neither
             raise ValueError(f"compile must be one of {COMPILES}, got {self.compile!r}")
         if self.compile is True and not _compiler_found():
             raise ValueError("compile=True needs a C++ compiler (torch.compile's CPU backend), and none was found")

@@ -45,3 +45,15 @@ def test_auto_compiles_only_a_fit_long_enough_to_repay_it_and_only_with_a_compil
 def test_a_bad_compile_setting_is_refused(gshape, bad):
     with pytest.raises(ValueError, match="compile must be one of"):
         IL2S(compile=bad, **SHORT).fit(gshape)
+
+
+def test_a_run_file_or_dash_p_sets_compile_to_true_false_or_auto():
+    # a run file and -p give JSON values: true and false are bools, which the default "auto" (a string) would
+    # refuse by its type; the learner's param_choices accept exactly the three settings
+    from dsbench.errors import DsbenchError
+
+    for ok in ("auto", True, False):
+        assert IL2S.validate_params({"compile": ok}).compile is ok
+    for bad in (1, 0, "true", None):
+        with pytest.raises(DsbenchError, match='parameter compile must be one of "auto", true, false, got'):
+            IL2S.validate_params({"compile": bad})
