@@ -33,7 +33,8 @@ leaderboard: env
 # ur_rtde emulator's) alone on a quiet machine; these race
 # an emulator process at 500 Hz on a shared machine, so a failure is run again up to four times (a defect fails all
 # five): on the 2-core VM on 2026-12-22 the grasp emulator test needed three tries at 907bb25 and failed three in a
-# row at 41a8b0c (neither touched the emulator or its LinearDS model), and passed at once when run alone
+# row at 41a8b0c (neither touched the emulator or its LinearDS model), and passed at once when run alone; not
+# reproduced since, under up to six busy processes (its failure now reports what the arm touched)
 test: env
 	status=0; $(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal -m "not realtime" tests $(addsuffix tests,$(PLUGINS)) || status=$$?; \
 	$(BIN)/python -m pytest -q -rR -m realtime --reruns 4 tests $(addsuffix tests,$(PLUGINS)) || status=$$?; exit $$status

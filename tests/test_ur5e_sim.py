@@ -1,4 +1,5 @@
 import math
+import re
 
 import numpy as np
 import pytest
@@ -81,6 +82,10 @@ def test_contact_with_the_scene_is_a_protective_stop():
             if robot.is_protective_stopped():
                 break
         assert robot.is_protective_stopped(), "driving the gripper through the satellite must stop the arm"
+        # and says what touched what: one of the arm's links and the satellite, and how deep
+        touched, _, what = robot.stop_reason.partition(" touched ")
+        assert touched in re.findall(r'<link name="([^"]+)"', model.urdf()) and what.startswith("satellite") and what.endswith(" mm deep)"), \
+            robot.stop_reason
         run(robot, [0.1, 0, 0, 0, 0, 0], 50)
         assert np.linalg.norm(robot.tcp_speed()) < 0.01, "a stopped arm ignores motion commands"
         robot.unlock_protective_stop()
@@ -93,7 +98,7 @@ def test_joint_limit_is_a_protective_stop():
     with UR5eSim(q0=q0) as robot:
         jac, _ = model.jacobian(q0, 0.14)
         run(robot, jac @ np.array([0, 0, 0, 0, 0, 1.0]), 200, acceleration=50.0)
-        assert robot.is_protective_stopped()
+        assert robot.is_protective_stopped() and robot.stop_reason.startswith("joint wrist_3 at ")
         assert np.all(np.abs(robot.joint_positions()) <= model.JOINT_LIMIT)
 
 

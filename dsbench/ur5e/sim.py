@@ -92,6 +92,7 @@ class UR5eSim(Robot):
         self._steps = 0
         self._wall0 = _time.perf_counter()
         self._safety = SafetyStatus.NORMAL
+        self.stop_reason = ""  # why the last protective stop came (empty while none has): what touched what
         self._mode = "speed"
         self._twist_target = np.zeros(6)
         self._twist = np.zeros(6)
@@ -238,8 +239,11 @@ class UR5eSim(Robot):
         pb, c = self._pb, self.client
         if self._safety is SafetyStatus.NORMAL:
             qd = dls_joint_speeds(self._jac, self._command_twist())
-            if np.any(np.abs(self._q + qd * self.period) > model.JOINT_LIMIT):
-                self._protective_stop()
+            beyond = np.flatnonzero(np.abs(self._q + qd * self.period) > model.JOINT_LIMIT)
+            if beyond.size:
+                j = int(beyond[0])
+                self._protective_stop(f"joint {model.JOINT_NAMES[j]} at {self._q[j]:.4f} rad would pass its limit "
+                                      f"±{model.JOINT_LIMIT:.4f}")
                 qd = np.zeros(6)
         else:
             qd = np.zeros(6)
@@ -251,20 +255,33 @@ class UR5eSim(Robot):
         pb.stepSimulation(physicsClientId=c)
         self._read_state()
         self._place_attached()
-        if self._safety is SafetyStatus.NORMAL and self._touching():
-            self._protective_stop()
+        if self._safety is SafetyStatus.NORMAL and (contact := self._touching()):
+            self._protective_stop(contact)
         if self.gui:
             lag = self.time() - (_time.perf_counter() - self._wall0)
             if lag > 0:
                 _time.sleep(lag)
 
-    def _touching(self) -> bool:
-        for contact in self._pb.getContactPoints(bodyA=self.robot_id, physicsClientId=self.client):
-            if contact[2] not in self._attached and contact[8] < 0:
-                return True
-        return False
+    def _touching(self) -> str:
+        """What the arm touches, in words (the deepest contact with a body not attached to it), or ""."""
+        pb, c = self._pb, self.client
+        hits = [p for p in pb.getContactPoints(bodyA=self.robot_id, physicsClientId=c)
+                if p[2] not in self._attached and p[8] < 0]
+        if not hits:
+            return ""
+        p = min(hits, key=lambda p: p[8])
+        return (f"{self._link_name(self.robot_id, p[3])} touched {self._link_name(p[2], p[4])} "
+                f"({-1e3 * p[8]:.2f} mm deep)")
 
-    def _protective_stop(self) -> None:
+    def _link_name(self, body: int, link: int) -> str:
+        """The robot's links by their URDF names (wrist_3_link, finger_left), another body's as body/link."""
+        pb, c = self._pb, self.client
+        base, name = (part.decode() for part in pb.getBodyInfo(body, physicsClientId=c))
+        link_name = base if link < 0 else pb.getJointInfo(body, link, physicsClientId=c)[12].decode()
+        return link_name if body == self.robot_id else f"{name}/{link_name}"
+
+    def _protective_stop(self, why: str) -> None:
+        self.stop_reason = why
         self._safety = SafetyStatus.PROTECTIVE_STOP
         self._twist_target[:] = 0.0
         self._twist[:] = 0.0

@@ -191,7 +191,10 @@ def test_grasp_dry_run_then_live_run_match_the_sim_backend(emulator, grasp_model
     assert dry.returncode == 0 and "DRY RUN: nothing is sent" in dry.stdout, dry.stdout + dry.stderr
     assert "), 0 sent;" in dry.stdout  # (the log's sent column marks what would have been sent)
     live = hw_run(emu, grasp_model, tmp_path / "live.csv", duration="15")
-    assert live.returncode == 0 and "hardware run: stopped" in live.stdout, live.stdout + live.stderr
+    # on a failure, the emulator's own account too: a protective stop names what touched what (the sim run's
+    # nearest approach to the satellite is 28 mm: a stop means the live run left the sim run's path)
+    assert live.returncode == 0 and "hardware run: stopped" in live.stdout, \
+        live.stdout + live.stderr + "\nemulator: " + repr(emu.events()[-8:]) + "".join(emu.lines[-10:])
     commands = emu.commands()
     dry_part = [c for c in commands if c[0] < commands[0][0]]  # nothing before the live run's control interface
     assert not dry_part and not [e for e in emu.events("script_started")][1:]  # one program: the live run's

@@ -228,7 +228,7 @@ class Controller:
             self._move()
             self.sim.wait_period()
             if self.sim.safety_status() is not SafetyStatus.NORMAL and self.safety_mode == NORMAL:
-                self.protective_stop("the arm touched something or reached a joint limit (sim)")
+                self.protective_stop(f"{self.sim.stop_reason} (sim)")  # what touched what, or which joint
             self.timestamp += self.period
             self.cycle += 1
             self.snapshot = snap = self._snapshot()
