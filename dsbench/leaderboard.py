@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import re
 
 import numpy as np
 import pandas as pd
@@ -25,6 +26,8 @@ TASK_METRICS = ("task_success", "task_time", "task_pos_err", "task_rot_err", "ta
                 "fit_s", "infer_us")
 #: the columns of the outcome table, in order (dsbench.ur5e.tasks.OUTCOMES)
 OUTCOME_COLUMNS = ("success", "collision", "guard_stop", "joint_limit", "timeout", "error")
+#: a number in a failure reason: a digit that does not continue a name (wrist_3_link holds none)
+_NUMBER = re.compile(r"(?<![A-Za-z_])\d")
 #: why a row would not be served to a run here (:func:`staleness`); "" means it would
 STALE_REASONS = {"code": "code that has since changed", "versions": "plugin versions since changed",
                  "data": "data that has since changed"}
@@ -99,9 +102,10 @@ def outcomes(df: pd.DataFrame) -> pd.DataFrame:
 
 def _reason_kind(reason: str) -> str:
     """A reason without its run-specific figures ("heading into a singularity: manipulability 0.05
-    falling to ..." is "heading into a singularity"), so that runs failing alike are counted together."""
+    falling to ..." is "heading into a singularity"), so that runs failing alike are counted together: it
+    ends before the first part that holds a number (a digit inside a name, wrist_3_link, is no number)."""
     parts = reason.split(": ")
-    kept = [p for p in itertools.takewhile(lambda p: not any(c.isdigit() for c in p), parts)]
+    kept = [p for p in itertools.takewhile(lambda p: not _NUMBER.search(p), parts)]
     return ": ".join(kept) or reason
 
 

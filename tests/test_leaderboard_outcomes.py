@@ -56,6 +56,13 @@ def test_failures_alike_are_counted_together_without_their_figures():
         ("clean", "collision", "contact: protective stop")])])
     reasons = outcomes(df).iloc[0]["reasons"]
     assert reasons == "guard_stop: heading into a singularity ×2; collision: contact: protective stop ×1"
+    # what touched what is part of the kind, its depth is not; a digit inside a link's name is no figure
+    df = pd.DataFrame([task_row("il2s", "ur5e/grasp", [
+        ("clean", "collision", "contact: wrist_3_link touched satellite/handle_post: 0.42 mm deep"),
+        ("clean", "collision", "contact: wrist_3_link touched satellite/handle_post: 1.70 mm deep"),
+        ("clean", "collision", "contact: finger_left touched satellite/handle_post: 0.05 mm deep")])])
+    assert outcomes(df).iloc[0]["reasons"] == ("collision: contact: wrist_3_link touched satellite/handle_post ×2; "
+                                               "collision: contact: finger_left touched satellite/handle_post ×1")
 
 
 def test_the_oracle_is_listed_but_not_ranked():

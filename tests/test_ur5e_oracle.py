@@ -113,7 +113,9 @@ def test_dsbench_hardware_run_refuses_an_oracle_model_file(cli, tmp_path):
 
 def test_run_outcomes_are_classified():
     assert tasks.classify("stopped", True) == ("success", "stopped")
-    assert tasks.classify("protective_stop", False)[0] == "collision"
+    assert tasks.classify("protective_stop", False) == ("collision", "contact: protective stop")
+    assert tasks.classify("protective_stop", False, contact="finger_left touched satellite/handle_post: 0.4 mm deep") \
+        == ("collision", "contact: finger_left touched satellite/handle_post: 0.4 mm deep")
     assert tasks.classify("protective_stop", False, at_joint_limit=True)[0] == "joint_limit"
     assert tasks.classify("safety_stop: heading into a singularity: manipulability ...", False) == (
         "guard_stop", "heading into a singularity: manipulability ...")

@@ -270,8 +270,8 @@ class UR5eSim(Robot):
         if not hits:
             return ""
         p = min(hits, key=lambda p: p[8])
-        return (f"{self._link_name(self.robot_id, p[3])} touched {self._link_name(p[2], p[4])} "
-                f"({-1e3 * p[8]:.2f} mm deep)")
+        # the depth after ": ", so that a table counts the runs of one contact together (leaderboard._reason_kind)
+        return f"{self._link_name(self.robot_id, p[3])} touched {self._link_name(p[2], p[4])}: {-1e3 * p[8]:.2f} mm deep"
 
     def _link_name(self, body: int, link: int) -> str:
         """The robot's links by their URDF names (wrist_3_link, finger_left), another body's as body/link."""

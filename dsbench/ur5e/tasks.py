@@ -178,9 +178,10 @@ class RunResult:
                 f"violations joint {self.joint_violations} speed {self.speed_violations}")
 
 
-def classify(trace_outcome: str, success: bool, at_joint_limit: bool = False) -> tuple[str, str]:
+def classify(trace_outcome: str, success: bool, at_joint_limit: bool = False, contact: str = "") -> tuple[str, str]:
     """(one of OUTCOMES, reason) for a run that ended with the loop's ``trace_outcome``; ``at_joint_limit``:
-    a protective stop came from a joint about to pass its limit, not from a contact."""
+    a protective stop came from a joint about to pass its limit, not from a contact; ``contact``: what the
+    sim says touched what (``UR5eSim.stop_reason``: "finger_left touched satellite/handle_post: 0.4 mm deep")."""
     text = trace_outcome or "unknown"
     if success:
         return "success", text
@@ -190,7 +191,7 @@ def classify(trace_outcome: str, success: bool, at_joint_limit: bool = False) ->
     if text.startswith("safety_stop"):
         return "guard_stop", text.split(": ", 1)[1] if ": " in text else text
     if text.startswith("protective_stop"):
-        return "collision", "contact: protective stop"
+        return "collision", f"contact: {contact}" if contact else "contact: protective stop"
     if text.startswith("time_limit"):
         return "timeout", "time limit reached away from the goal"
     if text.startswith("stopped"):
@@ -387,7 +388,7 @@ def _score(task, index, condition, trace: Trace, monitor: _Monitor, setup: _Setu
                           and np.any(np.abs(q[-1] + qd[-1] * trace.period) > model.JOINT_LIMIT))
     joint_violations += at_joint_limit
     success = trace.outcome == "stopped" and not math.isnan(monitor.success_at)
-    outcome, reason = classify(trace.outcome, success, at_joint_limit)
+    outcome, reason = classify(trace.outcome, success, at_joint_limit, setup.robot.stop_reason)
     speed_violations = count_speed_violations(v, w, limits, outcome)
     return RunResult(task=task, start=index, condition=condition, success=success,
                      time_to_success=monitor.success_at if success else math.nan,
