@@ -34,10 +34,12 @@ leaderboard: env
 # an emulator process at 500 Hz on a shared machine, so a failure is run again up to four times (a defect fails all
 # five): on the 2-core VM on 2026-12-22 the grasp emulator test needed three tries at 907bb25 and failed three in a
 # row at 41a8b0c (neither touched the emulator or its LinearDS model), and passed at once when run alone; not
-# reproduced since, under up to six busy processes (its failure now reports what the arm touched)
+# reproduced since, under up to six busy processes (its failure now reports what the arm touched), while the
+# streamed docking test needed a second try in a fresh clone at 43ba4c7, with nothing printed of why; each failed
+# try prints its traceback (--rerun-show-tracebacks), so a failure that passes on a later try is not lost
 test: env
 	status=0; $(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal -m "not realtime" tests $(addsuffix tests,$(PLUGINS)) || status=$$?; \
-	$(BIN)/python -m pytest -q -rR -m realtime --reruns 4 tests $(addsuffix tests,$(PLUGINS)) || status=$$?; exit $$status
+	$(BIN)/python -m pytest -q -rR -m realtime --reruns 4 --rerun-show-tracebacks tests $(addsuffix tests,$(PLUGINS)) || status=$$?; exit $$status
 
 # the report's browser test (tests/test_report_browser.py) drives the system's headless Chromium through
 # Playwright's Python package (the test extra); `playwright install` would download a browser and fails offline
