@@ -272,10 +272,14 @@ def test_docking_on_the_streamed_drifting_target_matches_the_sim_backend(emulato
               "ur5e/docking-pose", "--duration", "20", "--keep-running", "--log", str(sim_log))
     assert sim.returncode == 0 and "hardware run: time_limit" in sim.stdout, sim.stdout + sim.stderr
     live_rows, sim_rows = pd.read_csv(live_log), pd.read_csv(sim_log)
-    t_end = live_rows.timestamp.iloc[-1] - live_rows.timestamp.iloc[0]
+    # compared on the target's clock: the live run's log starts with its first speedL, the emulated script runs
+    # it (and the target starts moving) some cycles later, 0-20 ms as a rule and 230 ms once on the loaded VM, where
+    # the runs then stood 1.0-1.8 mm apart at equal log times while 0.07 mm apart 0.24 s earlier in the sim run
+    held = t_moving - min(c[0] for c in emu.commands() if c[1] == "SPEEDL")
+    t_end = live_rows.timestamp.iloc[-1] - live_rows.timestamp.iloc[0] - held
     same_time = sim_rows.iloc[int(np.argmin(np.abs(sim_rows.timestamp - sim_rows.timestamp.iloc[0] - t_end)))]
     mm, deg = _pose_diff(_pose(live_rows.iloc[-1]), _pose(same_time))
-    assert mm < 1.0 and deg < 0.5, f"emulator vs sim at t = {t_end:.3f} s: {mm:.3f} mm, {deg:.3f}°"
+    assert mm < 1.0 and deg < 0.5, f"emulator vs sim at t = {t_end:.3f} s on the target's clock: {mm:.3f} mm, {deg:.3f}°"
     # and both docked: at the (moving) goal they were tracking when the run ended
     for log, rows in ((live_log, live_rows), (sim_log, sim_rows)):
         last = rows.iloc[-1]
