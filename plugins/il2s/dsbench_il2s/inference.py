@@ -264,50 +264,48 @@ def work_size(layout: np.ndarray) -> int:
     return 2 * int(layout[_WIDE]) + 3 * int(layout[_TOTAL]) + 5 * dim + warp
 
 
+# A coupling layer's weights are read from theta by offset, not through views (a view costs a reference count
+# each, and the layers' loops are a few units long): lasa/GShape-sized, a warped query took 5.3 instead of 5.8 µs.
+
 @numba.njit(**_JIT)
-def _warp_layer(theta, layout, layer):
-    """Coupling layer ``layer`` of a packed φ: the coordinates it passes (a) and transforms (b), and its
-    weights W1 (width, |a|), b1, W2 (2|b|, width; s's rows first), b2 (the layer's record in the layout)."""
-    dim, width = layout[_DIM], layout[_WWIDTH]
-    at = layout[_WLAYERS] + layer * (3 + dim)
+def _warp_offsets(layout, layer):
+    """Coupling layer ``layer`` of a packed φ: where its coordinate lists a, b start in the layout, |a|, |b|,
+    and where its weights W1 (width, |a|), b1, W2 (2|b|, width; s's rows first), b2 start in theta."""
+    width = layout[_WWIDTH]
+    at = layout[_WLAYERS] + layer * (3 + layout[_DIM])
     pos, na, nb = layout[at], layout[at + 1], layout[at + 2]
-    a, b = layout[at + 3: at + 3 + na], layout[at + 3 + na: at + 3 + na + nb]
-    W1 = theta[pos: pos + width * na].reshape((width, na))
-    pos += width * na
-    b1 = theta[pos: pos + width]
-    pos += width
-    W2 = theta[pos: pos + 2 * nb * width].reshape((2 * nb, width))
-    pos += 2 * nb * width
-    return a, b, W1, b1, W2, theta[pos: pos + 2 * nb]
+    b1 = pos + width * na
+    w2 = b1 + width
+    return at + 3, at + 3 + na, na, nb, pos, b1, w2, w2 + 2 * nb * width
 
 
 @numba.njit(**_JIT)
 def _warp_forward(xn, theta, layout, bound, y, cache):
-    """y = φ(xn); ``cache`` keeps per layer x_b, the hidden units, exp(s) and s' for ``_warp_vjp``."""
+    """y = φ(xn); ``cache`` keeps per layer x_b, the hidden units, exp(s) and s' (dim, width, dim, dim) for
+    ``_warp_vjp``."""
     dim, width = layout[_DIM], layout[_WWIDTH]
     stride = 3 * dim + width
     for j in range(dim):
         y[j] = xn[j]
     for layer in range(layout[_NWARP]):
-        a, b, W1, b1, W2, b2 = _warp_layer(theta, layout, layer)
-        c = cache[layer * stride: (layer + 1) * stride]
-        xb, h, es, ds = c[:dim], c[dim: dim + width], c[dim + width: 2 * dim + width], c[2 * dim + width:]
+        ia, ib, na, nb, w1, b1, w2, b2 = _warp_offsets(layout, layer)
+        xb, h, es, ds = layer * stride, layer * stride + dim, layer * stride + dim + width, layer * stride + 2 * dim + width
         for o in range(width):
-            acc = b1[o]
-            for i in range(a.shape[0]):
-                acc += W1[o, i] * y[a[i]]
-            h[o] = _tanh(acc)
-        nb = b.shape[0]
+            acc = theta[b1 + o]
+            for i in range(na):
+                acc += theta[w1 + o * na + i] * y[layout[ia + i]]
+            cache[h + o] = _tanh(acc)
         for i in range(nb):
-            raw, t = b2[i], b2[nb + i]
+            raw, t = theta[b2 + i], theta[b2 + nb + i]
             for o in range(width):
-                raw += W2[i, o] * h[o]
-                t += W2[nb + i, o] * h[o]
+                raw += theta[w2 + i * width + o] * cache[h + o]
+                t += theta[w2 + (nb + i) * width + o] * cache[h + o]
             th = _tanh(raw)
-            es[i] = math.exp(bound * th)
-            ds[i] = bound * (1.0 - th * th)
-            xb[i] = y[b[i]]
-            y[b[i]] = xb[i] * es[i] + t
+            cache[es + i] = math.exp(bound * th)
+            cache[ds + i] = bound * (1.0 - th * th)
+            j = layout[ib + i]
+            cache[xb + i] = y[j]
+            y[j] = y[j] * cache[es + i] + t
 
 
 @numba.njit(**_JIT)
@@ -316,25 +314,24 @@ def _warp_vjp(g, theta, layout, cache, q, r):
     dim, width = layout[_DIM], layout[_WWIDTH]
     stride = 3 * dim + width
     for layer in range(layout[_NWARP] - 1, -1, -1):
-        a, b, W1, _, W2, _ = _warp_layer(theta, layout, layer)
-        c = cache[layer * stride: (layer + 1) * stride]
-        xb, h, es, ds = c[:dim], c[dim: dim + width], c[dim + width: 2 * dim + width], c[2 * dim + width:]
-        nb = b.shape[0]
+        ia, ib, na, nb, w1, _, w2, _ = _warp_offsets(layout, layer)
+        xb, h, es, ds = layer * stride, layer * stride + dim, layer * stride + dim + width, layer * stride + 2 * dim + width
         for i in range(nb):  # with respect to the layer's (s, t)
-            q[i] = g[b[i]] * xb[i] * es[i] * ds[i]
-            q[nb + i] = g[b[i]]
+            gb = g[layout[ib + i]]
+            q[i] = gb * cache[xb + i] * cache[es + i] * cache[ds + i]
+            q[nb + i] = gb
         for o in range(width):
             acc = 0.0
             for i in range(2 * nb):
-                acc += q[i] * W2[i, o]
-            r[o] = acc * (1.0 - h[o] * h[o])
-        for i in range(a.shape[0]):
+                acc += q[i] * theta[w2 + i * width + o]
+            r[o] = acc * (1.0 - cache[h + o] * cache[h + o])
+        for i in range(na):
             acc = 0.0
             for o in range(width):
-                acc += r[o] * W1[o, i]
-            g[a[i]] += acc
+                acc += r[o] * theta[w1 + o * na + i]
+            g[layout[ia + i]] += acc
         for i in range(nb):
-            g[b[i]] *= es[i]
+            g[layout[ib + i]] *= cache[es + i]
 
 
 @numba.njit(**_JIT)

@@ -128,6 +128,10 @@ class IL2S(Learner):
                   the projection; the certificate is unchanged. 0 (the default): V on x itself
     warp_width    tanh units of each coupling layer's network
     warp_bound    bound on each coupling layer's log-scale (φ stays a proper diffeomorphism)
+    warp_plain    with a warp, also train every candidate without it (V on x itself, from the same initial
+                  networks) and keep whichever copy reproduces the demos best, as ``anchor="auto"`` does for
+                  the anchors: 2 x the copies; a kept unwarped copy answers through the plain query path.
+                  ``warped_`` says which was kept
     compile       compile the training step with torch.compile (True), train eagerly (False), or "auto":
                   compiled for a fit of at least COMPILE_STEPS steps when a C++ compiler is found. The
                   two round differently, and training is chaotic, so a compiled fit is another fit of the
@@ -174,6 +178,7 @@ class IL2S(Learner):
         "warp_layers": "coupling layers of the learned coordinates φ that V is built on (0: V on x itself)",
         "warp_width": "tanh units of each coupling layer of φ",
         "warp_bound": "bound on each coupling layer's log-scale",
+        "warp_plain": "with a warp, also train each candidate without it and keep the better (true/false)",
         "compile": "compile the training step: true, false, or auto (fits of at least "
                    f"{COMPILE_STEPS} steps, if a C++ compiler is found)",
     }
@@ -209,6 +214,7 @@ class IL2S(Learner):
         warp_layers: int = 0,
         warp_width: int = 16,
         warp_bound: float = 1.0,
+        warp_plain: bool = False,
         compile: str | bool = "auto",
     ):
         self.alpha = alpha
@@ -238,6 +244,7 @@ class IL2S(Learner):
         self.warp_layers = warp_layers
         self.warp_width = warp_width
         self.warp_bound = warp_bound
+        self.warp_plain = warp_plain
         self.compile = compile
 
     # -- training ---------------------------------------------------------------------------
@@ -282,6 +289,8 @@ class IL2S(Learner):
             raise ValueError(f"warp_layers must be >= 0 (0: no warp), got {self.warp_layers}")
         if not is_choice(self.compile, COMPILES):  # True and False by identity: _compiles reads 1 as neither
             raise ValueError(f"compile must be one of {COMPILES}, got {self.compile!r}")
+        if not is_choice(self.warp_plain, (True, False)):
+            raise ValueError(f"warp_plain must be true or false, got {self.warp_plain!r}")
         if self.compile is True and not _compiler_found():
             raise ValueError("compile=True needs a C++ compiler (torch.compile's CPU backend), and none was found")
         if int(self.warp_layers) and (int(self.warp_width) < 1 or not float(self.warp_bound) > 0):
@@ -353,8 +362,10 @@ class IL2S(Learner):
         epochs = int(self.epochs)
         marks = _checkpoints(epochs, int(self.checkpoints))
         anchors = ANCHORS if self.anchor == "auto" else (self.anchor,)
-        # copy k: initialisation k // len(anchors), anchor k % len(anchors) (each anchor from the same start)
-        plan = [(i, a) for i in range(inits) for a in anchors]
+        # copy k: (initialisation, anchor, warped); every anchor, and with warp_plain both with and without the
+        # warp, from the same initial networks
+        warps = (True, False) if int(self.warp_layers) and self.warp_plain else (bool(int(self.warp_layers)),)
+        plan = [(i, a, w) for i in range(inits) for w in warps for a in anchors]
         threads = torch.get_num_threads()
         # these networks are tiny: one thread is as fast, and the result cannot depend on the core count
         torch.set_num_threads(1)
@@ -372,8 +383,9 @@ class IL2S(Learner):
                           warp_layers=int(self.warp_layers), warp_width=int(self.warp_width),
                           warp_bound=float(self.warp_bound))
             model = StableDynamics(X.shape[1], _ints(self.fcnn_widths), _ints(self.icnn_widths),
-                                   anchors=tuple(a for _, a in plan), **common).to(getattr(torch, TRAIN_DTYPE))
-            _initialise(model, [i for i, _ in plan], int(self.seed))
+                                   anchors=tuple(a for _, a, _ in plan), warped=tuple(w for _, _, w in plan),
+                                   **common).to(getattr(torch, TRAIN_DTYPE))
+            _initialise(model, [i for i, _, _ in plan], int(self.seed))
             run = _Training(model, X, Y, weight, self)
             bar = tqdm(total=epochs, desc=f"il2s fit ({len(plan)} candidates)", leave=False, disable=None)
             scores, snapshots = [], []  # per checkpoint: every copy's score and exported state (NaN, None: stopped)
@@ -385,7 +397,8 @@ class IL2S(Learner):
                 # every training copy as it is now, scored by how well its rollouts reproduce the demos
                 exported = [None] * len(plan)
                 for position, k in enumerate(run.live):
-                    exported[k] = {**_export(model, position, scale), "damping_start": np.array(start),
+                    exported[k] = {**_export(model, position, scale, warped=plan[k][2]),
+                                   "damping_start": np.array(start),
                                    "trained_compiled": np.array(run.compiled),
                                    "beta": np.array(float(self.beta)), "anchor_tangent": np.array(plan[k][1] == "tangent")}
                 now = [np.nan if e is None else _reproduction_error(self._query_path(e), demos) for e in exported]
@@ -448,7 +461,8 @@ class IL2S(Learner):
             if home[m, k] == 1.0:
                 break
         selection = {"selection_scores": scores, "selection_epochs": np.array(marks), "selection_home": home,
-                     "selection_tangent": np.array([a == "tangent" for _, a in plan]),
+                     "selection_tangent": np.array([a == "tangent" for _, a, _ in plan]),
+                     "selection_warped": np.array([w for _, _, w in plan]),
                      "selection_kept": np.array([mark, kept]), "selection_rates": rates,
                      "selection_rate_scores": by_rate,
                      # where the copies were cut to the survivors, and their scores there (NaN: no halving)
@@ -503,6 +517,8 @@ class IL2S(Learner):
         self.anchor_ = _anchor(state)
         #: whether the kept model was trained with guide points away from the demos (``far_field``)
         self.far_field_ = "guided" if bool(state.get("far_field_guided", False)) else "free"
+        #: whether the kept model builds V on a warp φ (``warp_layers``; with ``warp_plain`` the fit picks)
+        self.warped_ = "warp_layers" in state and int(state["warp_layers"]) > 0
         self._one_shape = (1, np.asarray(state["icnn_W"]).shape[1])
         #: the decay rate the model answers with: ``alpha``, the selection's faster rate, or ``_faster_decay``'s
         self.alpha_ = self._rate(state)
@@ -522,7 +538,8 @@ class IL2S(Learner):
         since 0.9 NaN at the checkpoints after a copy stopped training, ``survivors``),
         whether they brought the probe starts home (1, 0; -1: not checked), the anchors, and which was kept;
         since 0.8 also the decay rates tried and, per candidate, its best checkpoint's error at each; since 0.10
-        the halving's epoch and every copy's error there (``halving``; NaN where no halving happened)."""
+        the halving's epoch and every copy's error there (``halving``; NaN where no halving happened); since 0.13
+        which copies were warped."""
         s = self._state
         if "selection_scores" not in s:  # files before 0.4 trained one model
             return {}
@@ -533,6 +550,8 @@ class IL2S(Learner):
             out.update(rates=s["selection_rates"], rate_error=s["selection_rate_scores"])
         if "selection_halving" in s:
             out.update(halving_epoch=float(s["selection_halving"]), halving_error=s["selection_halving_scores"])
+        if "selection_warped" in s:  # since 0.13: which copies built V on the warp (``warp_plain``)
+            out.update(warped=s["selection_warped"])
         return out
 
 
@@ -832,8 +851,9 @@ def _training_points(demos, subsample: int) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(xs), np.concatenate(vs)
 
 
-def _export(model, k: int, scale: float) -> dict[str, np.ndarray]:
-    """Copy k's learned weights as plain float64 arrays (normalised coordinates) plus the scale."""
+def _export(model, k: int, scale: float, warped: bool = True) -> dict[str, np.ndarray]:
+    """Copy k's learned weights as plain float64 arrays (normalised coordinates) plus the scale; its warp's
+    only if it is a warped copy (an unwarped one's φ is the identity: its state is a plain model's)."""
 
     def out(t) -> np.ndarray:
         return t[k].detach().double().numpy().copy()
@@ -847,7 +867,7 @@ def _export(model, k: int, scale: float) -> dict[str, np.ndarray]:
     state["icnn_b"] = out(model.icnn.b)[0]
     for i, u in enumerate(model.icnn.U):
         state[f"icnn_U{i}"] = out(u)
-    if model.warp is not None:
+    if model.warp is not None and warped:
         state["warp_layers"], state["warp_bound"] = np.array(len(model.warp.masks)), np.array(model.warp.bound)
         for i, layer in enumerate(zip(model.warp.W1, model.warp.b1, model.warp.W2, model.warp.b2)):
             for name, p in zip(WARP_WEIGHTS, layer):

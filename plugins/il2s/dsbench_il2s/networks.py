@@ -159,23 +159,27 @@ class Warp(nn.Module):
         self.W2 = nn.ParameterList(nn.Parameter(torch.zeros(models, 2 * len(b), width)) for _, b in self.masks)
         self.b2 = nn.ParameterList(nn.Parameter(torch.zeros(models, 1, 2 * len(b))) for _, b in self.masks)
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list]:
-        """x (models, n, dim) → y = φ(x) and what ``vjp`` needs (per layer x_b, the hidden units, exp(s), s')."""
+    def forward(self, x: torch.Tensor, on: torch.Tensor | None = None) -> tuple[torch.Tensor, list]:
+        """x (models, n, dim) → y = φ(x) and what ``vjp`` needs (per layer x_b, the hidden units, exp(s), s', W2).
+        ``on`` (models, 1, 1), 1 or 0 per copy: a copy with 0 has its output layers zeroed in both passes, so φ
+        stays the identity exactly and its warp gets no gradient: it trains as an unwarped model would
+        (``StableDynamics(warped=...)``)."""
         saved, y = [], x
         for (a, b), W1, b1, W2, b2 in zip(self.masks, self.W1, self.b1, self.W2, self.b2):
+            if on is not None:
+                W2, b2 = W2 * on, b2 * on
             xa, xb = y[..., a], y[..., b]
             h = torch.tanh(torch.baddbmm(b1, xa, W1.transpose(1, 2)))
             o = torch.baddbmm(b2, h, W2.transpose(1, 2))
             th = torch.tanh(o[..., : len(b)])
             es = torch.exp(self.bound * th)
-            saved.append((xb, h, es, self.bound * (1 - th * th)))
+            saved.append((xb, h, es, self.bound * (1 - th * th), W2))
             y = self._assemble(a, xa, b, xb * es + o[..., len(b):])
         return y, saved
 
     def vjp(self, gy: torch.Tensor, saved: list) -> torch.Tensor:
         """J_φᵀ gy: a gradient with respect to y mapped back to x, layer by layer backwards."""
-        for ((a, b), W1, W2), (xb, h, es, ds) in zip(reversed(list(zip(self.masks, self.W1, self.W2))),
-                                                      reversed(saved)):
+        for ((a, b), W1), (xb, h, es, ds, W2) in zip(reversed(list(zip(self.masks, self.W1))), reversed(saved)):
             gb = gy[..., b]
             q = torch.cat([gb * xb * es * ds, gb], -1)  # with respect to the layer's (s, t)
             ga = gy[..., a] + torch.bmm(torch.bmm(q, W2) * (1 - h * h), W1)
@@ -211,12 +215,14 @@ class StableDynamics(nn.Module):
     sublevel sets are no longer convex, so a demo whose distance to the goal does not fall steadily
     under any convex measure (lasa/NShape, Sine) need not be bent by the projection. V keeps its one
     critical point at the goal (g₀ convex gives ∇g₀(y)ᵀ(y − y₀) ≥ 0, so the bracket is non-zero for
-    y ≠ y₀, and J_φ is invertible) and the projection its certificate.
+    y ≠ y₀, and J_φ is invertible) and the projection its certificate. ``warped`` (a flag per copy) lets
+    warped and unwarped copies train side by side: an unwarped copy's φ stays the identity.
     """
 
     def __init__(self, dim: int, fcnn_widths, icnn_widths, *, alpha: float, eps: float, d: float, kind: str,
                  damping: float = 0.0, damping_start: float = 0.0, anchors: tuple[str, ...] = ("tangent",),
-                 beta: float = 0.0, warp_layers: int = 0, warp_width: int = 16, warp_bound: float = 1.0):
+                 beta: float = 0.0, warp_layers: int = 0, warp_width: int = 16, warp_bound: float = 1.0,
+                 warped: tuple[bool, ...] | None = None):
         super().__init__()
         activation(torch.zeros(1), kind, d)  # fail early on an unknown activation
         for anchor in anchors:
@@ -228,6 +234,12 @@ class StableDynamics(nn.Module):
         self.icnn = ICNN(dim, tuple(icnn_widths), models)
         self.warp = Warp(dim, models, warp_layers, warp_width, warp_bound) if warp_layers else None
         self.register_buffer("tangent", torch.tensor([[a == "tangent"] for a in self.anchors], dtype=torch.get_default_dtype()))
+        # which copies use the warp (None: all of them); the others keep φ the identity (``Warp.forward``)
+        self.warped = None if self.warp is None or warped is None else tuple(bool(w) for w in warped)
+        if self.warped is not None:
+            if len(self.warped) != models:
+                raise ValueError(f"warped needs one flag per copy ({models}), got {len(self.warped)}")
+            self.register_buffer("warp_on", torch.tensor([[[w]] for w in self.warped], dtype=torch.get_default_dtype()))
         self.alpha, self.eps, self.d, self.kind, self.beta = alpha, eps, d, kind, beta
 
     @torch.no_grad()
@@ -240,6 +252,9 @@ class StableDynamics(nn.Module):
             p.data = p.data[index].clone()
         self.tangent = self.tangent[index].clone()
         self.anchors = tuple(self.anchors[int(i)] for i in index)
+        if self.warped is not None:
+            self.warp_on = self.warp_on[index].clone()
+            self.warped = tuple(self.warped[int(i)] for i in index)
 
     def _with_goal(self, x: torch.Tensor) -> torch.Tensor:
         """x (n, dim) → (models, n + 1, dim): every copy sees the rows and the goal after them."""
@@ -252,7 +267,7 @@ class StableDynamics(nn.Module):
             ya, saved = xa, None
             y = xa[:, :-1]
         else:  # V in the coordinates y = φ(x), measured from the goal's y₀ = φ(0) (the last row)
-            ya, saved = self.warp(xa)
+            ya, saved = self.warp(xa, None if self.warped is None else self.warp_on)
             y = ya[:, :-1] - ya[:, -1:]
         g, grad_g = self.icnn(ya, self.kind, self.d)
         grad0 = self.tangent[..., None] * grad_g[:, -1:]  # ∇g(0) for tangent copies, 0 for value copies

@@ -111,8 +111,53 @@ def test_phi_is_drawn_after_the_networks_so_their_initial_weights_do_not_move():
     assert all(not p.any() for p in [*warped.warp.W2, *warped.warp.b2])  # the identity at the start
 
 
+def test_an_unwarped_copy_trains_beside_warped_ones_as_a_plain_model_would():
+    """warp_plain's mixed batch: a copy flagged unwarped computes a plain model's f and V, and after Adam steps
+    its φ is still the identity (no gradient reached it) while the warped copy's has moved."""
+    torch.manual_seed(0)
+    common = dict(alpha=0.25, eps=0.01, d=0.1, kind="smooth_relu", anchors=("tangent", "tangent"), beta=0.5)
+    mixed = StableDynamics(2, (16, 16), (8, 8), **common, **WARP, warped=(True, False)).double()
+    plain = StableDynamics(2, (16, 16), (8, 8), **{**common, "anchors": ("tangent",)}).double()
+    _initialise(mixed, [0, 0], seed=5)
+    _initialise(plain, [0], seed=5)
+    x, y = torch.randn(64, 2, dtype=torch.float64), torch.randn(64, 2, dtype=torch.float64)
+    opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in (mixed, plain)]
+    for _ in range(20):
+        for m, opt in zip((mixed, plain), opts):
+            opt.zero_grad()
+            ((m(x) - y) ** 2).sum().backward()
+            opt.step()
+            m.icnn.project()
+    probe = torch.randn(50, 2, dtype=torch.float64) * 2
+    with torch.no_grad():
+        assert torch.allclose(mixed(probe)[1], plain(probe)[0], atol=1e-10)
+        assert torch.allclose(mixed.lyapunov(probe)[0][1], plain.lyapunov(probe)[0][0], atol=1e-10)
+        assert all(not p[1].any() for p in [*mixed.warp.W2, *mixed.warp.b2])  # copy 1: φ still the identity
+        assert any(p[0].any() for p in mixed.warp.W2)  # copy 0 learned a warp
+    mixed.keep([1])  # cutting the copies keeps each one's flag
+    assert mixed.warped == (False,) and mixed.warp_on.flatten().tolist() == [0.0]
+
+
+def test_warp_plain_trains_both_and_a_kept_unwarped_copy_answers_as_a_plain_model(tmp_path):
+    demos = load_shape("Worm")
+    model = IL2S(epochs=30, subsample=10, far_field="free", candidates=1, checkpoints=1, seed=0, survivors=0,
+                 warp_plain=True, **WARP).fit(demos)
+    sel = model.selection_
+    assert sel["warped"].tolist() == [True, True, False, False]  # per anchor, with and without the warp
+    assert sel["anchor"].tolist() == ["tangent", "value"] * 2
+    kept = sel["kept"][1]
+    assert model.warped_ == bool(sel["warped"][kept])
+    assert model.warped_ == any(k.startswith("warp") for k in model.state_dict())
+    loaded = IL2S.load(model.save(tmp_path / "mixed.npz"))
+    probe = np.random.default_rng(3).normal(size=(20, 2)) * 30
+    assert np.array_equal(loaded.predict(probe), model.predict(probe)) and loaded.warped_ == model.warped_
+    # the kept copy is the one that reproduced the demos best, whichever kind it was
+    scores = np.nanmin(sel["rate_error"], axis=1)
+    assert scores[kept] == np.nanmin(scores) or sel["home"].max() < 1
+
+
 @pytest.mark.parametrize("params", [dict(warp_layers=-1), dict(warp_layers=2, warp_width=0),
-                                    dict(warp_layers=2, warp_bound=0.0)])
+                                    dict(warp_layers=2, warp_bound=0.0), dict(warp_plain="yes")])
 def test_bad_warp_settings_are_refused_before_training(params):
     with pytest.raises(ValueError, match="warp_"):
         IL2S(**params)._check_params()
