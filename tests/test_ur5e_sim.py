@@ -84,8 +84,8 @@ def test_contact_with_the_scene_is_a_protective_stop():
         assert robot.is_protective_stopped(), "driving the gripper through the satellite must stop the arm"
         # and says what touched what: one of the arm's links and the satellite, and how deep
         touched, _, what = robot.stop_reason.partition(" touched ")
-        assert touched in re.findall(r'<link name="([^"]+)"', model.urdf()) and what.startswith("satellite/") and what.endswith(" mm deep"), \
-            robot.stop_reason
+        links = re.findall(r'<link name="([^"]+)"', model.urdf())
+        assert touched in links and what.startswith("satellite/") and what.endswith(" mm deep"), robot.stop_reason
         run(robot, [0.1, 0, 0, 0, 0, 0], 50)
         assert np.linalg.norm(robot.tcp_speed()) < 0.01, "a stopped arm ignores motion commands"
         robot.unlock_protective_stop()

@@ -230,6 +230,12 @@ def _goal(theta, layout, work):
 # (``_warp_scratch``); ``work_size`` is its length.
 
 @numba.njit(**_JIT)
+def _networks_size(layout):
+    """The length of the networks' part of the work array (``_scratch``'s views), where the row's start."""
+    return 2 * layout[_WIDE] + 3 * layout[_TOTAL]
+
+
+@numba.njit(**_JIT)
 def _scratch(work, layout):
     """Views of the work array: a, b (widest FCNN layer), z, σ', δ (Σ ICNN widths)."""
     wide, total = layout[_WIDE], layout[_TOTAL]
@@ -241,7 +247,7 @@ def _scratch(work, layout):
 def _row_scratch(work, layout):
     """Views of the work array after the networks' part, dim each: the normalised state xn, h(xn), ∇g, and
     f̂ and ∇V of the row (``_predict``'s; ``_evaluate`` writes them into its outputs instead)."""
-    dim, at = layout[_DIM], 2 * layout[_WIDE] + 3 * layout[_TOTAL]
+    dim, at = layout[_DIM], _networks_size(layout)
     return (work[at: at + dim], work[at + dim: at + 2 * dim], work[at + 2 * dim: at + 3 * dim],
             work[at + 3 * dim: at + 4 * dim], work[at + 4 * dim: at + 5 * dim])
 
@@ -251,7 +257,7 @@ def _warp_scratch(work, layout):
     """Views of the work array after the row's: y, J_φᵀ's argument (dim each), the per-layer record of
     the forward pass (``_warp_forward``), q (2 dim), r (width)."""
     dim, width = layout[_DIM], layout[_WWIDTH]
-    at = 2 * layout[_WIDE] + 3 * layout[_TOTAL] + 5 * dim
+    at = _networks_size(layout) + 5 * dim  # after the row's five vectors
     cache = work[at + 2 * dim: at + 2 * dim + layout[_NWARP] * (3 * dim + width)]
     end = at + 2 * dim + cache.shape[0]
     return work[at: at + dim], work[at + dim: at + 2 * dim], cache, work[end: end + 2 * dim], work[end + 2 * dim: end + 2 * dim + width]
@@ -261,7 +267,7 @@ def work_size(layout: np.ndarray) -> int:
     """The work array's length for a packed model's ``layout`` (the sum of the three functions' views)."""
     dim, width, layers = int(layout[_DIM]), int(layout[_WWIDTH]), int(layout[_NWARP])
     warp = 4 * dim + width + layers * (3 * dim + width) if layers else 0
-    return 2 * int(layout[_WIDE]) + 3 * int(layout[_TOTAL]) + 5 * dim + warp
+    return int(_networks_size(layout)) + 5 * dim + warp
 
 
 # A coupling layer's weights are read from theta by offset, not through views (a view costs a reference count
