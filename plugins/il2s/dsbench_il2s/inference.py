@@ -286,16 +286,24 @@ def _warp_offsets(layout, layer):
 
 
 @numba.njit(**_JIT)
+def _record_offsets(layout, layer):
+    """Where layer ``layer``'s record starts in the warp's cache (``_warp_scratch``): x_b (dim), the hidden
+    units (width), exp(s) (dim), s' (dim)."""
+    dim, width = layout[_DIM], layout[_WWIDTH]
+    at = layer * (3 * dim + width)
+    return at, at + dim, at + dim + width, at + 2 * dim + width
+
+
+@numba.njit(**_JIT)
 def _warp_forward(xn, theta, layout, bound, y, cache):
     """y = φ(xn); ``cache`` keeps per layer x_b, the hidden units, exp(s) and s' (dim, width, dim, dim) for
     ``_warp_vjp``."""
     dim, width = layout[_DIM], layout[_WWIDTH]
-    stride = 3 * dim + width
     for j in range(dim):
         y[j] = xn[j]
     for layer in range(layout[_NWARP]):
         ia, ib, na, nb, w1, b1, w2, b2 = _warp_offsets(layout, layer)
-        xb, h, es, ds = layer * stride, layer * stride + dim, layer * stride + dim + width, layer * stride + 2 * dim + width
+        xb, h, es, ds = _record_offsets(layout, layer)
         for o in range(width):
             acc = theta[b1 + o]
             for i in range(na):
@@ -318,10 +326,9 @@ def _warp_forward(xn, theta, layout, bound, y, cache):
 def _warp_vjp(g, theta, layout, cache, q, r):
     """g ← J_φᵀ g in place (with respect to y in, to x out), from ``_warp_forward``'s record; q, r: scratch."""
     dim, width = layout[_DIM], layout[_WWIDTH]
-    stride = 3 * dim + width
     for layer in range(layout[_NWARP] - 1, -1, -1):
         ia, ib, na, nb, w1, _, w2, _ = _warp_offsets(layout, layer)
-        xb, h, es, ds = layer * stride, layer * stride + dim, layer * stride + dim + width, layer * stride + 2 * dim + width
+        xb, h, es, ds = _record_offsets(layout, layer)
         for i in range(nb):  # with respect to the layer's (s, t)
             gb = g[layout[ib + i]]
             q[i] = gb * cache[xb + i] * cache[es + i] * cache[ds + i]

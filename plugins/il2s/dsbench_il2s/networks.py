@@ -234,11 +234,12 @@ class StableDynamics(nn.Module):
         self.icnn = ICNN(dim, tuple(icnn_widths), models)
         self.warp = Warp(dim, models, warp_layers, warp_width, warp_bound) if warp_layers else None
         self.register_buffer("tangent", torch.tensor([[a == "tangent"] for a in self.anchors], dtype=torch.get_default_dtype()))
-        # which copies use the warp (None: all of them); the others keep φ the identity (``Warp.forward``)
-        self.warped = None if self.warp is None or warped is None else tuple(bool(w) for w in warped)
+        # which copies use the warp (None: all of them, and no mask in the step); the others keep φ the identity
+        if warped is not None and len(warped) != models:
+            raise ValueError(f"warped needs one flag per copy ({models}), got {len(warped)}")
+        mixed = self.warp is not None and warped is not None and not all(warped)
+        self.warped = tuple(bool(w) for w in warped) if mixed else None
         if self.warped is not None:
-            if len(self.warped) != models:
-                raise ValueError(f"warped needs one flag per copy ({models}), got {len(self.warped)}")
             self.register_buffer("warp_on", torch.tensor([[[w]] for w in self.warped], dtype=torch.get_default_dtype()))
         self.alpha, self.eps, self.d, self.kind, self.beta = alpha, eps, d, kind, beta
 

@@ -136,6 +136,8 @@ def test_an_unwarped_copy_trains_beside_warped_ones_as_a_plain_model_would():
         assert any(p[0].any() for p in mixed.warp.W2)  # copy 0 learned a warp
     mixed.keep([1])  # cutting the copies keeps each one's flag
     assert mixed.warped == (False,) and mixed.warp_on.flatten().tolist() == [0.0]
+    # copies all warped need no mask: their step is a warp-only fit's, without the multiplications by 1
+    assert StableDynamics(2, (16, 16), (8, 8), **common, **WARP, warped=(True, True)).warped is None
 
 
 def test_warp_plain_trains_both_and_a_kept_unwarped_copy_answers_as_a_plain_model(tmp_path):
