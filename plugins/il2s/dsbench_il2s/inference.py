@@ -231,7 +231,7 @@ def _goal(theta, layout, work):
 
 @numba.njit(**_JIT)
 def _networks_size(layout):
-    """The length of the networks' part of the work array (``_scratch``'s views), where the row's start."""
+    """The length of the networks' part of the work array (``_scratch``'s views), where the row's vectors start."""
     return 2 * layout[_WIDE] + 3 * layout[_TOTAL]
 
 
@@ -258,7 +258,7 @@ def _warp_scratch(work, layout):
     the forward pass (``_warp_forward``), q (2 dim), r (width)."""
     dim, width = layout[_DIM], layout[_WWIDTH]
     at = _networks_size(layout) + 5 * dim  # after the row's five vectors
-    cache = work[at + 2 * dim: at + 2 * dim + layout[_NWARP] * (3 * dim + width)]
+    cache = work[at + 2 * dim: at + 2 * dim + layout[_NWARP] * _record_size(layout)]
     end = at + 2 * dim + cache.shape[0]
     return work[at: at + dim], work[at + dim: at + 2 * dim], cache, work[end: end + 2 * dim], work[end + 2 * dim: end + 2 * dim + width]
 
@@ -266,7 +266,7 @@ def _warp_scratch(work, layout):
 def work_size(layout: np.ndarray) -> int:
     """The work array's length for a packed model's ``layout`` (the sum of the three functions' views)."""
     dim, width, layers = int(layout[_DIM]), int(layout[_WWIDTH]), int(layout[_NWARP])
-    warp = 4 * dim + width + layers * (3 * dim + width) if layers else 0
+    warp = 4 * dim + width + layers * int(_record_size(layout)) if layers else 0
     return int(_networks_size(layout)) + 5 * dim + warp
 
 
@@ -286,11 +286,17 @@ def _warp_offsets(layout, layer):
 
 
 @numba.njit(**_JIT)
+def _record_size(layout):
+    """The length of one coupling layer's record in the warp's cache: x_b, exp(s), s' (dim each), the hidden units."""
+    return 3 * layout[_DIM] + layout[_WWIDTH]
+
+
+@numba.njit(**_JIT)
 def _record_offsets(layout, layer):
     """Where layer ``layer``'s record starts in the warp's cache (``_warp_scratch``): x_b (dim), the hidden
     units (width), exp(s) (dim), s' (dim)."""
     dim, width = layout[_DIM], layout[_WWIDTH]
-    at = layer * (3 * dim + width)
+    at = layer * _record_size(layout)
     return at, at + dim, at + dim + width, at + 2 * dim + width
 
 
