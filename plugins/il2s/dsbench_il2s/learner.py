@@ -307,14 +307,15 @@ class IL2S(Learner):
         reach = float(np.sqrt(((states / scale) ** 2).sum(1)).max())  # the demos' reach, normalised
         start = float(self.damping_radius) * reach
         modes = {"free": (False,), "guided": (True,), "auto": (False, True)}[self.far_field]
-        picked = None
+        picked, reserve = None, []  # reserve: the copies no probe check reached, of every fit (free, guided)
         for guided in modes:
             X, Y = x / scale, xd / scale
             if guided:
                 gx, gv = _guide_points(demos, X, scale, reach, float(self.guide_gap), float(self.guide_points),
                                        int(self.seed))
                 X, Y = np.concatenate([X, gx]), np.concatenate([Y, gv])
-            state, history = self._train_and_select(X, Y, len(x), scale, start, demos)
+            state, history, unchecked = self._train_and_select(X, Y, len(x), scale, start, demos)
+            reserve += [(score, {**s, "far_field_guided": np.array(guided)}, h) for score, s, h in unchecked]
             # the guided fit replaces the free one only if it brings more probe starts home
             if picked is None or _home_of(state) > _home_of(picked[0]):
                 picked = state, history, guided
@@ -324,6 +325,8 @@ class IL2S(Learner):
         state = {**state, "far_field_guided": np.array(guided)}
         if _home_of(state) < 1.0:
             state = self._faster_decay(state, demos)
+            if float(state.get("alpha_home", _home_of(state))) < 1.0:
+                state, self.loss_history_ = self._past_the_slack(state, self.loss_history_, reserve, demos)
         self._set_state(state)
         self.dim_ = x.shape[1]
         return self
@@ -349,6 +352,23 @@ class IL2S(Learner):
                 if home == 1.0:
                     break
         return {**state, "alpha": np.array(best_alpha), "alpha_home": np.array(best_home)}
+
+    def _past_the_slack(self, state, history, reserve, demos):
+        """The best-scoring copy that brings every probe start home among those no check reached (scoring
+        beyond the slack, of the free and the guided fit), when the kept ``state`` strands probes at every
+        faster rate; else ``state``. Convergence comes before the slack: a certified flow that leaves starts
+        short of the goal is a defect, a reproduction up to a few times worse is a cost. Under leave one demo
+        out, lasa/BendedLine folds 2, 4, 6 (0.13) kept a value-anchored copy whose Euler steps stall at the
+        edge of its flat region (6-13 % of the random starts short, at any rate up to 8α); the next copies
+        bring every start home, at 32.8, 38.0, 98.2 mm on the unseen demo against 27.0, 21.4, 71.6."""
+        for _, candidate, kept_history in sorted(reserve, key=lambda entry: entry[0]):
+            home = _returns_home(self._query_path(candidate), demos)
+            if home == 1.0:
+                m, k = (int(v) for v in candidate["selection_kept"])
+                checked = candidate["selection_home"].copy()
+                checked[m, k] = home
+                return {**candidate, "selection_home": checked, "selection_past_slack": np.array(True)}, kept_history
+        return state, history
 
     def _train_and_select(self, X, Y, n_demo: int, scale, start, demos):
         """Train the candidates on normalised points (X, Y), the demos' first n_demo rows (guide points after
@@ -468,8 +488,13 @@ class IL2S(Learner):
                      # where the copies were cut to the survivors, and their scores there (NaN: no halving)
                      "selection_halving": np.array(np.nan if halving is None else halving[0], float),
                      "selection_halving_scores": np.array(np.full(len(plan), np.nan) if halving is None else halving[1])}
+        # the copies no check reached, each at its best checkpoint and rate with the selection as if kept there,
+        # for ``_past_the_slack``
+        unchecked = [(score[k], {**snapshots[best[k]][k], **selection, "selection_kept": np.array([best[k], k])},
+                      run.history[k, : marks[best[k]]].copy())
+                     for k in order if np.isfinite(score[k]) and home[best[k], k] < 0]
         # the loss history up to the kept checkpoint (later epochs only appended to it)
-        return {**snapshots[mark][kept], **selection}, run.history[kept, : marks[mark]].copy()
+        return {**snapshots[mark][kept], **selection}, run.history[kept, : marks[mark]].copy(), unchecked
 
     # -- queries ----------------------------------------------------------------------------
     def predict(self, x):
@@ -539,7 +564,7 @@ class IL2S(Learner):
         whether they brought the probe starts home (1, 0; -1: not checked), the anchors, and which was kept;
         since 0.8 also the decay rates tried and, per candidate, its best checkpoint's error at each; since 0.10
         the halving's epoch and every copy's error there (``halving``; NaN where no halving happened); since 0.13
-        which copies were warped."""
+        which copies were warped; since 0.14 whether the kept copy scored beyond the slack (``_past_the_slack``)."""
         s = self._state
         if "selection_scores" not in s:  # files before 0.4 trained one model
             return {}
@@ -552,6 +577,8 @@ class IL2S(Learner):
             out.update(halving_epoch=float(s["selection_halving"]), halving_error=s["selection_halving_scores"])
         if "selection_warped" in s:  # since 0.13: which copies built V on the warp (``warp_plain``)
             out.update(warped=s["selection_warped"])
+        # since 0.14: whether the kept copy scored beyond the slack, kept for bringing every probe home
+        out.update(past_slack=bool(s.get("selection_past_slack", False)))
         return out
 
 

@@ -419,8 +419,9 @@ def test_a_fit_still_stranding_probes_answers_with_the_smallest_faster_decay_tha
     rates.clear()
     monkeypatch.setattr(module, "_returns_home", lambda path, demos, stride=4: rates.append(1) or 0.5)
     model = IL2S(**alone).fit(gshape)
-    # no rate brings more home: the parameter stays, after DECAY_STEPS tries
-    assert len(rates) == 2 + module.DECAY_STEPS and model.alpha_ == model.alpha
+    # no rate brings more home: the parameter stays, after DECAY_STEPS tries (and one check of the other anchor's
+    # copy, past the slack, which strands them too)
+    assert len(rates) == 2 + module.DECAY_STEPS + 1 and model.alpha_ == model.alpha
     # the long steps strand a probe that the protocol's step brings home: the rate stays, after one check
     rates.clear()
     monkeypatch.setattr(module, "_returns_home", lambda path, demos, stride=4: rates.append(stride) or float(stride == 1))
@@ -476,6 +477,7 @@ def test_a_copy_far_worse_than_the_best_is_not_kept_for_bringing_more_probes_hom
     import dsbench_il2s.learner as module
 
     monkeypatch.setattr(module.IL2S, "_faster_decay", _selection_only)
+    monkeypatch.setattr(module.IL2S, "_past_the_slack", lambda self, state, history, reserve, demos: (state, history))
     calls = []
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: 0.5 if not calls.append(path) else 0)
     common = dict(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free", survivors=0)
@@ -494,6 +496,45 @@ def test_a_copy_far_worse_than_the_best_is_not_kept_for_bringing_more_probes_hom
     assert len(calls) == 1 and model.selection_["kept"] == ranked[0]
     with pytest.raises(ValueError, match="slack"):
         IL2S(slack=-1.0, **common).fit(gshape)
+
+
+def test_a_fit_stranding_probes_at_every_rate_keeps_the_best_copy_past_the_slack_that_brings_all_home(gshape,
+                                                                                                      monkeypatch):
+    """When the copies within the slack strand probes and no faster rate brings them home, convergence comes
+    first: the best-scoring copy that no check reached and that brings every probe home is kept."""
+    import dsbench_il2s.learner as module
+
+    common = dict(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free", survivors=0,
+                  slack=0.0, decay_rates=0)
+    reference = IL2S(**common)
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos, stride=4: 1.0)
+    reference.fit(gshape)
+    ranked = _copies_best_first(reference.selection_["reproduction_error"])
+    assert not reference.selection_["past_slack"]
+
+    # the best copy strands probes at every rate; of the others, only the third best brings every probe home
+    third = reference.selection_["reproduction_error"][ranked[2]]
+    checks = []
+
+    def home(path, demos, stride=4):
+        checks.append(stride)
+        error = module._reproduction_error(path, demos)
+        return 1.0 if np.isclose(error, third) else 0.5
+
+    monkeypatch.setattr(module, "_returns_home", home)
+    model = IL2S(**common).fit(gshape)
+    sel = model.selection_
+    assert sel["kept"] == ranked[2] and sel["past_slack"] and sel["home"][ranked[2]] == 1.0
+    assert sel["home"][ranked[0]] == 0.5 and model.alpha_ == model.alpha  # the kept copy answers at its own rate
+    # one selection check, the faster rates at the protocol's step, then the next copies best first at the selection's
+    assert checks == [module.PROBE_STRIDE] + [1] * (1 + module.DECAY_STEPS) + [module.PROBE_STRIDE] * 2
+    assert module._reproduction_error(model._path, gshape) == pytest.approx(third)  # it answers as that copy
+    assert len(model.loss_history_) == sel["epochs"][ranked[2][0]]  # the kept copy's own history
+
+    # no copy brings every probe home: the best stays, at the rate that brought most home
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos, stride=4: 0.5)
+    model = IL2S(**common).fit(gshape)
+    assert model.selection_["kept"] == ranked[0] and not model.selection_["past_slack"]
 
 
 def test_the_near_goal_rate_brings_a_sluggish_flow_home_within_the_protocol_horizon(trained, gshape):
