@@ -359,8 +359,9 @@ class IL2S(Learner):
         faster rate; else ``state``. Convergence comes before the slack: a certified flow that leaves starts
         short of the goal is a defect, a reproduction up to a few times worse is a cost. Under leave one demo
         out, lasa/BendedLine folds 2, 4, 6 (0.13) kept a value-anchored copy whose Euler steps stall at the
-        edge of its flat region (6-13 % of the random starts short, at any rate up to 8α); the next copies
-        bring every start home, at 32.8, 38.0, 98.2 mm on the unseen demo against 27.0, 21.4, 71.6."""
+        edge of its flat region (6-13 % of the random starts short at every rate the fit tries, up to
+        1.25⁸α ≈ 6α, and at 8α); the next copies bring every start home, at 32.8, 38.0, 98.2 mm on the unseen
+        demo against 27.0, 21.4, 71.6."""
         for _, candidate, kept_history in sorted(reserve, key=lambda entry: entry[0]):
             home = _returns_home(self._query_path(candidate), demos)
             if home == 1.0:
@@ -372,7 +373,8 @@ class IL2S(Learner):
 
     def _train_and_select(self, X, Y, n_demo: int, scale, start, demos):
         """Train the candidates on normalised points (X, Y), the demos' first n_demo rows (guide points after
-        them); the kept snapshot's state and its loss history."""
+        them); the kept snapshot's state, its loss history, and the copies no probe check reached (score, state
+        as if kept, history: ``_past_the_slack``'s reserve)."""
         import torch
         from tqdm.auto import tqdm
 
