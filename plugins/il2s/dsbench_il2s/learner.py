@@ -92,7 +92,7 @@ class IL2S(Learner):
     candidates    independently initialised models trained side by side (each with both anchors
                   under "auto": 2 x candidates models); fit keeps the one whose reproductions of
                   the demos stray least (their DTW, ``_reproduction_error``; ``selection_`` lists them).
-                  Batched, six models train in about twice the time of one
+                  Batched, six models train in about twice the time of one (the default: 4 x 2 = 8)
     checkpoints   how often every candidate is scored: at this many epochs evenly spaced over the
                   second half of training; the best candidate at its best checkpoint is kept,
                   unless its flow strands a start near the demos (``_returns_home``): then the
@@ -197,7 +197,7 @@ class IL2S(Learner):
         icnn_widths: tuple[int, ...] = (32, 32),
         activation: str = "smooth_relu",
         anchor: str = "auto",
-        candidates: int = 3,
+        candidates: int = 4,
         checkpoints: int = 4,
         survivors: int = 2,
         halving: float = 0.5,

@@ -8,7 +8,8 @@ slowly for the horizon); 0.7.1 answers such a fit with a faster certified decay 
 since 0.9 the probe check that decides it rolls out the demos' own starts too (lasa/NShape seed 2), and
 since 0.10 it is decided at the protocol's own time step.
 lasa/NShape seed 0 reproduced its demos at 362 mm DTW under 0.7.1: five of its six copies strayed 600-1400 mm
-at α = 0.25, though the tangent copy traces the N at 2α (0.8 scores every copy at faster rates too).
+at α = 0.25, though the tangent copy traces the N at 2α (0.8 scores every copy at faster rates too; the test
+fits the three initialisations of 0.14, since 0.15's fourth traces the N at α).
 Training is chaotic across CPU families (the same code gives other bits on another CPU), so a failure
 here on a new machine says: look at this fit, not necessarily that the code regressed.
 """
@@ -55,7 +56,9 @@ def test_a_copy_that_strays_at_alpha_is_kept_at_the_faster_rate_that_reproduces_
     from dsbench.stability import check_certificate
 
     demos = load_shape("NShape")
-    model = IL2S(seed=0).fit(demos)
+    # three initialisations, the default until 0.15: the fourth, which 0.15 adds, reproduces the N at α itself
+    # (84.9 mm), so the default fit no longer needs the faster rate here
+    model = IL2S(seed=0, candidates=3).fit(demos)
     sel = model.selection_
     _, kept = sel["kept"]
     at_alpha = sel["rate_error"][:, 0]  # every candidate's best checkpoint at the parameter α (NaN: stopped at the halving)
