@@ -108,6 +108,40 @@ def test_local_worker_killed_mid_job_is_run_again(plugin_env, tmp_path, toy_data
     assert sorted(store.load()["seed"]) == [0, 1]
 
 
+def test_a_worker_leaves_quietly_when_its_driver_is_killed_mid_job(plugin_env, tmp_path, toy_dataset):
+    """SIGKILL the driver while its worker sleeps in a 60 s fit: the worker is gone within seconds, and says nothing."""
+    import subprocess
+
+    pid_dir = tmp_path / "pids"
+    pid_dir.mkdir()
+    driver = ("from dsbench.executors.local import LocalExecutor\n"
+              "from dsbench.results import ResultsStore\n"
+              "from dsbench.runner import make_jobs, run_jobs\n"
+              f"jobs = make_jobs(['decay'], [{str(toy_dataset)!r}], [0])\n"
+              f"run_jobs(jobs, ResultsStore({str(tmp_path / 'r')!r}), executor=LocalExecutor(1), timeout=300,"
+              " progress=False)\n")
+    env = {**os.environ, "THROWAWAY_PID_DIR": str(pid_dir), "THROWAWAY_SLOW_FIT": "60"}
+    proc = subprocess.Popen([sys.executable, "-c", driver], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while not os.listdir(pid_dir) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    worker = int(os.listdir(pid_dir)[0])
+    proc.kill()
+    proc.wait()
+    gone = time.monotonic() + 10
+    while time.monotonic() < gone:
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(worker, signal.SIGKILL)
+        pytest.fail("the worker outlived its killed driver by 10 s")
+    # the worker held the driver's stderr: it is closed now, and holds no traceback
+    assert b"Traceback" not in proc.stderr.read()
+
+
 @pytest.mark.parametrize("executor", ["local", "inline"])
 def test_a_learners_warm_up_is_paid_once_per_process_and_never_timed(plugin_env, tmp_path, toy_dataset, monkeypatch,
                                                                      executor):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import multiprocessing.connection
 import os
+import threading
 import time
 from dataclasses import asdict
 
@@ -16,14 +17,32 @@ STARTUP_TIMEOUT = 300.0  # imports and numba compilation of a fresh worker, not 
 
 
 def _serve(conn) -> None:
-    warm_up()
-    conn.send("ready")
-    while True:
-        job = conn.recv()
-        if job is None:
-            return
-        warm_up_learner(job["learner"])
-        conn.send(execute(job))
+    _exit_with_parent()
+    try:
+        warm_up()
+        conn.send("ready")
+        while True:
+            job = conn.recv()
+            if job is None:
+                return
+            warm_up_learner(job["learner"])
+            conn.send(execute(job))
+    except (EOFError, BrokenPipeError, ConnectionResetError):  # the driver is gone: no one to report to
+        return
+
+
+def _exit_with_parent(every: float = 1.0) -> None:
+    """Leave, quietly, once the driver is gone. A driver killed without cleanup (SIGKILL, or SIGTERM, which
+    skips the daemon processes' teardown) leaves its workers running their job to the end, up to the timeout,
+    and then dying of a broken pipe with a traceback; the orphan is re-parented, so a change of parent says so."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(every)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="dsbench-parent-watch", daemon=True).start()
 
 
 class _Worker:
