@@ -108,6 +108,16 @@ def test_local_worker_killed_mid_job_is_run_again(plugin_env, tmp_path, toy_data
     assert sorted(store.load()["seed"]) == [0, 1]
 
 
+def _running(pid: int) -> bool:
+    """Whether process pid still runs: an exited orphan stays a zombie until its new parent reaps it, which a
+    container's first process may never do."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
 def test_a_worker_leaves_quietly_when_its_driver_is_killed_mid_job(plugin_env, tmp_path, toy_dataset):
     """SIGKILL the driver while its worker sleeps in a 60 s fit: the worker is gone within seconds, and says nothing."""
     import subprocess
@@ -125,17 +135,14 @@ def test_a_worker_leaves_quietly_when_its_driver_is_killed_mid_job(plugin_env, t
     deadline = time.monotonic() + 120
     while not os.listdir(pid_dir) and time.monotonic() < deadline:
         time.sleep(0.1)
+    assert os.listdir(pid_dir), "the driver's worker never started its job"
     worker = int(os.listdir(pid_dir)[0])
     proc.kill()
     proc.wait()
     gone = time.monotonic() + 10
-    while time.monotonic() < gone:
-        try:
-            os.kill(worker, 0)
-        except ProcessLookupError:
-            break
+    while time.monotonic() < gone and _running(worker):
         time.sleep(0.1)
-    else:
+    if _running(worker):
         os.kill(worker, signal.SIGKILL)
         pytest.fail("the worker outlived its killed driver by 10 s")
     # the worker held the driver's stderr: it is closed now, and holds no traceback
