@@ -53,6 +53,12 @@ GUIDE_BOX, GUIDE_BALL, GUIDE_SEED = 1.5, 1.25, 20261215
 #: answers with a faster certified decay: α times DECAY_FACTOR, DECAY_FACTOR², ... (at most
 #: DECAY_STEPS of them), the first that brings every probe home (``_faster_decay``)
 DECAY_FACTOR, DECAY_STEPS = 1.25, 8
+
+#: when no copy's best checkpoint within the slack brings every probe start home, up to this many of the copies'
+#: other checkpoints that score within it are probed, best first, before the faster decay (``_train_and_select``):
+#: with 16 checkpoints, lasa/BendedLine seed 0 kept a copy at 162 mm through the faster decay where another epoch of
+#: a survivor brings every probe home at 30.5 mm
+PROBE_RETRIES = 8
 FAR_FIELDS = ("auto", "free", "guided")
 
 #: ``compile="auto"`` compiles the training step (torch.compile) for a fit of at least COMPILE_STEPS Adam steps:
@@ -94,7 +100,8 @@ class IL2S(Learner):
                   the demos stray least (their DTW, ``_reproduction_error``; ``selection_`` lists them).
                   Batched, six models train in about twice the time of one (the default: 4 x 2 = 8)
     checkpoints   how often every candidate is scored: at this many epochs evenly spaced over the
-                  second half of training; the best candidate at its best checkpoint is kept,
+                  second half of training, each ranked at the better of α and 2α (α alone if
+                  ``decay_rates`` < 2); the best candidate at its best checkpoint is kept,
                   unless its flow strands a start near the demos (``_returns_home``): then the
                   next best that does not
     survivors     how many copies train on after the halving: those scoring best there (the others stop,
@@ -162,7 +169,7 @@ class IL2S(Learner):
         "activation": '"smooth_relu" (C¹, the method) or "relu" (the paper\'s ablation)',
         "anchor": '"tangent", "value" (the paper\'s) or "auto" (a candidate with each): how g is anchored at the goal',
         "candidates": "models trained side by side; fit keeps the one reproducing the demos best",
-        "checkpoints": "times each candidate is scored over the second half of training",
+        "checkpoints": "times each candidate is scored over the second half of training (at the better of α and 2α)",
         "survivors": "copies trained on after the halving, those scoring best there (0: all)",
         "halving": "when copies are cut to the survivors, as a fraction of the epochs",
         "epochs": "passes over the (subsampled) demo points",
@@ -198,7 +205,7 @@ class IL2S(Learner):
         activation: str = "smooth_relu",
         anchor: str = "auto",
         candidates: int = 4,
-        checkpoints: int = 4,
+        checkpoints: int = 16,
         survivors: int = 2,
         halving: float = 0.5,
         epochs: int = 500,
@@ -410,7 +417,9 @@ class IL2S(Learner):
             _initialise(model, [i for i, _, _ in plan], int(self.seed))
             run = _Training(model, X, Y, weight, self)
             bar = tqdm(total=epochs, desc=f"il2s fit ({len(plan)} candidates)", leave=False, disable=None)
-            scores, snapshots = [], []  # per checkpoint: every copy's score and exported state (NaN, None: stopped)
+            # per checkpoint: every copy's score at α, its rank (the better of α and 2α) and exported state (NaN,
+            # None: stopped)
+            scores, ranks, snapshots = [], [], []
             survivors, cut = int(self.survivors), max(1, round(epochs * float(self.halving)))
             halves = 0 < survivors < len(plan) and cut < marks[-1]  # survivors=0: every copy trains to the end
             halving = None  # the epoch of the halving and every copy's score there, once it happened
@@ -424,8 +433,11 @@ class IL2S(Learner):
                                    "trained_compiled": np.array(run.compiled),
                                    "beta": np.array(float(self.beta)), "anchor_tangent": np.array(plan[k][1] == "tangent")}
                 now = [np.nan if e is None else _reproduction_error(self._query_path(e), demos) for e in exported]
+                # and at 2α, as the selection ranks copies at their best rate (``_at_two_rates``)
+                both = self._at_two_rates(now, exported, demos)
                 if event in marks:
                     scores.append(now)
+                    ranks.append(both)
                     snapshots.append(exported)
                 if halves and event == cut:
                     # successive halving: a copy behind at mid-training seldom ends best, and a step costs about
@@ -435,25 +447,24 @@ class IL2S(Learner):
                     # better of α and 2α in all 6 (NShape's strays at α and traces the N at 2α). The survivors train
                     # on as beside all of them, up to rounding (a copy's products round by where it sits in the
                     # batch); the others stop, candidates with the checkpoints they reached
-                    if int(self.decay_rates) >= 2:
-                        now = [v if e is None else min(v, _reproduction_error(
-                            self._query_path({**e, "alpha": np.array(2.0 * float(self.alpha))}), demos))
-                            for v, e in zip(now, exported)]
-                    ranked = np.where(np.isfinite(now), now, np.inf)
+                    ranked = np.where(np.isfinite(both), both, np.inf)
                     run.keep(sorted(sorted(range(len(plan)), key=lambda k: (ranked[k], k))[:survivors]))
-                    halving = (event, now)
+                    halving = (event, both)
             bar.close()
         finally:
             torch.set_num_threads(threads)
             torch.set_flush_denormal(False)  # torch's default; it has no getter to restore a caller's choice
-        scores = np.array(scores)
+        scores, ranks = np.array(scores), np.array(ranks)
         # each copy's best checkpoint, best copy first, as long as it scores within (1 + slack) of the best:
         # the first that also brings every probe start home is kept; if none does, the one that brings
         # most home (a check costs a 5x-long rollout, so each copy is checked once: several checkpoints
         # of one copy tend to strand the same starts). Without the slack a copy 7x worse than the best
         # was kept for bringing home the 3% of probes the best one stranded (lasa/Sshape seed 1: 527 mm
         # DTW instead of 68 mm); a fit that strands some is trained again guided (``far_field``).
-        best = np.argmin(np.where(np.isfinite(scores), scores, np.inf), axis=0)
+        # each copy's best checkpoint: the best of its ranks (16 checkpoints ranked at two rates, 0.16: lasa/all 52.2 mm
+        # against 53.4 with 4 at α, lower on 25 of 30 shapes; Sine and Multi_Models_2 came under twice the best other
+        # learner), where a copy that strays at α but traces the demos at 2α comes in with its best epoch
+        best = np.argmin(np.where(np.isfinite(ranks), ranks, np.inf), axis=0)
         # each copy's best checkpoint scored again at faster certified decay rates: it answers with the
         # rate that reproduces the demos best (lasa/NShape seed 0: the tangent copy 681 mm at α, 105 at 2α)
         rates = float(self.alpha) * RATE_FACTOR ** np.arange(int(self.decay_rates) + 1)
@@ -482,10 +493,23 @@ class IL2S(Learner):
                 mark, kept = m, k
             if home[m, k] == 1.0:
                 break
+        if home[mark, kept] < 1.0:
+            # no best checkpoint within the slack brings every probe home: the copies' other checkpoints that score
+            # within it at α, best first (``PROBE_RETRIES``), before the faster decay of ``fit``
+            others = sorted((scores[m, k], m, k) for k in order for m in range(len(scores))
+                            if score[k] <= bound and home[m, k] < 0 and scores[m, k] <= bound)
+            for _, m, k in others[:PROBE_RETRIES]:
+                home[m, k] = _returns_home(self._query_path(snapshots[m][k]), demos)
+                if home[m, k] > home[mark, kept]:
+                    mark, kept = m, k
+                if home[m, k] == 1.0:
+                    break
         selection = {"selection_scores": scores, "selection_epochs": np.array(marks), "selection_home": home,
                      "selection_tangent": np.array([a == "tangent" for _, a, _ in plan]),
                      "selection_warped": np.array([w for _, _, w in plan]),
                      "selection_kept": np.array([mark, kept]), "selection_rates": rates,
+                     # per checkpoint and copy: the rank that picked each copy's best checkpoint (better of α, 2α)
+                     "selection_ranks": ranks,
                      "selection_rate_scores": by_rate,
                      # where the copies were cut to the survivors, and their scores there (NaN: no halving)
                      "selection_halving": np.array(np.nan if halving is None else halving[0], float),
@@ -497,6 +521,15 @@ class IL2S(Learner):
                      for k in order if np.isfinite(score[k]) and home[best[k], k] < 0]
         # the loss history up to the kept checkpoint (later epochs only appended to it)
         return {**snapshots[mark][kept], **selection}, run.history[kept, : marks[mark]].copy(), unchecked
+
+    def _at_two_rates(self, now: list[float], exported: list, demos) -> list[float]:
+        """Each copy's score ``now`` (at α) and, if ``decay_rates`` >= 2, the better of it and its score at 2α: how
+        the halving and the checkpoints rank copies (the selection then answers each at its best rate). lasa/NShape's
+        tangent copies stray at α and trace the N at 2α (0.9.0 seed 0: 681 mm at α, 105 at 2α)."""
+        if int(self.decay_rates) < 2:
+            return list(now)
+        return [v if e is None else min(v, _reproduction_error(
+            self._query_path({**e, "alpha": np.array(2.0 * float(self.alpha))}), demos)) for v, e in zip(now, exported)]
 
     # -- queries ----------------------------------------------------------------------------
     def predict(self, x):
@@ -575,6 +608,8 @@ class IL2S(Learner):
                "anchor": np.where(s["selection_tangent"], "tangent", "value"), "kept": (mark, kept)}
         if "selection_rates" in s:
             out.update(rates=s["selection_rates"], rate_error=s["selection_rate_scores"])
+        if "selection_ranks" in s:  # since 0.16: each checkpoint's rank, the better of its scores at α and 2α
+            out.update(rank=s["selection_ranks"])
         if "selection_halving" in s:
             out.update(halving_epoch=float(s["selection_halving"]), halving_error=s["selection_halving_scores"])
         if "selection_warped" in s:  # since 0.13: which copies built V on the warp (``warp_plain``)

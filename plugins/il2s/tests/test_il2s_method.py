@@ -298,8 +298,11 @@ def test_fit_keeps_the_candidate_that_reproduces_the_demos_best(gshape):
     assert len(set(np.round(scores[-1], 9))) == 4, "the candidates should differ"
     mark, kept = sel["kept"]
     # each copy at its best checkpoint, scored again at the faster rates; the copy best at its best rate is kept
-    np.testing.assert_array_equal(sel["rate_error"][:, 0], scores.min(axis=0))
-    assert kept == np.argmin(sel["rate_error"].min(axis=1)) and mark == np.argmin(scores[:, kept])
+    # (0.16: a copy's best checkpoint is the one ranked best, at the better of α and 2α)
+    best = np.argmin(sel["rank"], axis=0)
+    np.testing.assert_array_equal(sel["rank"], np.minimum(scores, sel["rank"]))  # never worse than at α
+    np.testing.assert_array_equal(sel["rate_error"][:, 0], scores[best, np.arange(4)])
+    assert kept == np.argmin(sel["rate_error"].min(axis=1)) and mark == best[kept]
     assert auto.alpha_ == sel["rates"][np.argmin(sel["rate_error"][kept])]
     assert auto.anchor_ == sel["anchor"][kept]
     # the kept model is the scored one, as it was at that checkpoint, with the loss history up to there
@@ -377,11 +380,12 @@ def test_fit_passes_over_a_candidate_that_strands_a_probe_start(gshape, monkeypa
     calls.clear()
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: float(bool(calls.append(path))))
     model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free", survivors=0).fit(gshape)
-    # none brings a probe home: the best is kept, after one check per copy (its best checkpoint)
-    assert model.selection_["kept"] == ranked[0] and len(calls) == 4
+    # none brings a probe home: the best is kept, after one check per copy (its best checkpoint) and then (0.16)
+    # one of each copy's other checkpoint (2 checkpoints, 4 copies)
+    assert model.selection_["kept"] == ranked[0] and len(calls) == 8
 
     # none brings every probe home: the one that brings most home is kept, however it scored
-    fractions = iter([0.5, 0.9, 0.7, 0.2])
+    fractions = iter([0.5, 0.9, 0.7, 0.2, 0.0, 0.0, 0.0, 0.0])
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: next(fractions))
     model = IL2S(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free", survivors=0).fit(gshape)
     assert model.selection_["kept"] == ranked[1] and model.selection_["home"][ranked[1]] == 0.9
@@ -448,7 +452,8 @@ def test_each_copy_answers_with_the_decay_rate_whose_reproductions_stray_least(g
     model = IL2S(decay_rates=4, **common).fit(gshape)
     grid = 0.25 * np.sqrt(2.0) ** np.arange(5)
     np.testing.assert_allclose(model.selection_["rates"], grid)
-    assert scored == pytest.approx([0.25] * 4 + list(grid[1:]) * 2)  # 2 checkpoints x 2 anchors, then each copy's rates
+    # 2 checkpoints x 2 anchors, each at α and (0.16) at 2α, then each copy's rates
+    assert scored == pytest.approx(([0.25] * 2 + [0.5] * 2) * 2 + list(grid[1:]) * 2)
     np.testing.assert_allclose(model.selection_["rate_error"][model.selection_["kept"][1]], 1.0 + abs(grid - 0.7))
     assert model.alpha_ == pytest.approx(0.25 * np.sqrt(2.0) ** 3) and model.alpha == 0.25
     x = gshape.stacked()[0][::40]
@@ -633,3 +638,61 @@ def test_warm_up_loads_the_query_kernels_that_a_fit_then_calls_without_compiling
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["1", "1"]  # one signature, the warm-up's: the fit and the query reuse it
+
+
+def test_a_checkpoint_is_ranked_at_the_better_of_alpha_and_two_alpha(gshape, monkeypatch):
+    """0.16: a copy's best checkpoint is the one whose better score at α and 2α is lowest, not its best at α alone
+    (lasa/NShape's tangent copies stray at α and trace the N at 2α)."""
+    import dsbench_il2s.learner as module
+    from dsbench_il2s.inference import _ALPHA
+
+    monkeypatch.setattr(module.IL2S, "_faster_decay", _selection_only)
+    # per checkpoint (2) and rate (α, then 2α) for the 2 copies: the first checkpoint is worse at α, better at 2α
+    planned = iter([1.0, 1.0, 0.5, 0.5, 0.9, 0.9, 2.0, 2.0])
+    rates = []
+
+    def score(path, demos):
+        rates.append(float(path.params[_ALPHA]))
+        return next(planned, 3.0)  # the rate search's faster rates: all worse
+
+    monkeypatch.setattr(module, "_reproduction_error", score)
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos: 1.0)
+    model = IL2S(anchor="auto", candidates=1, checkpoints=2, epochs=8, subsample=20, seed=4, far_field="free",
+                 decay_rates=2).fit(gshape)
+    sel = model.selection_
+    assert rates[:8] == pytest.approx([0.25, 0.25, 0.5, 0.5] * 2)
+    np.testing.assert_array_equal(sel["reproduction_error"], [[1.0, 1.0], [0.9, 0.9]])
+    np.testing.assert_array_equal(sel["rank"], [[0.5, 0.5], [0.9, 0.9]])
+    mark, kept = sel["kept"]
+    assert mark == 0 and list(sel["epochs"]) == [6, 8]  # the first checkpoint, though the second is better at α
+    assert len(model.loss_history_) == 6
+
+
+def test_other_checkpoints_are_probed_when_every_best_one_strands_a_probe_start(gshape, monkeypatch):
+    """0.16: when no copy's best checkpoint within the slack brings every probe start home, the copies' other
+    checkpoints that score within it are probed, best first at α (at most PROBE_RETRIES), and the first that brings
+    every probe home is kept, at α (lasa/BendedLine seed 0: 162 mm through the faster decay, 30.5 so)."""
+    import dsbench_il2s.learner as module
+
+    monkeypatch.setattr(module.IL2S, "__init__", _with_slack(1e9))  # every copy within reach
+    monkeypatch.setattr(module.IL2S, "_faster_decay", _selection_only)
+    checked = []
+
+    def home(path, demos):  # the 4 best checkpoints strand probes, and so does the first other one
+        checked.append(path)
+        return 1.0 if len(checked) == 6 else 0.5
+
+    monkeypatch.setattr(module, "_returns_home", home)
+    common = dict(candidates=2, checkpoints=2, epochs=12, subsample=20, seed=4, far_field="free", survivors=0)
+    model = IL2S(**common).fit(gshape)
+    sel = model.selection_
+    best = np.argmin(sel["rank"], axis=0)
+    others = sorted((sel["reproduction_error"][m, k], m, k) for k in range(4) for m in range(2) if m != best[k])
+    mark, kept = sel["kept"]
+    assert len(checked) == 6 and (mark, kept) == others[1][1:] and sel["home"][mark, kept] == 1.0
+    assert sel["home"][others[0][1:]] == 0.5 and sel["home"][others[2][1:]] == -1 and model.alpha_ == model.alpha
+
+    checked.clear()
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos: checked.append(path) or 0.5)
+    IL2S(**common).fit(gshape)
+    assert len(checked) == 4 + min(4, module.PROBE_RETRIES)  # every best checkpoint, then the other four

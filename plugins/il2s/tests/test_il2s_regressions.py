@@ -45,8 +45,8 @@ def test_a_fit_that_once_left_a_demo_start_short_brings_every_start_home_and_kee
     ev = Evaluation(model, demos, seed=2)
     assert convergence_demos(ev) == 1.0 and convergence_random(ev) == 1.0
     assert check_certificate(model, demos).ok  # V̇ ≤ −α'V − βε‖x‖² with the rate it answers with
-    assert model.alpha_ > model.alpha  # a faster rate than the parameter (the selection's 2α here)
-    # the rate is part of the model file: the loaded model answers with it, not with the parameter α
+    # the rate is part of the model file: the loaded model answers with it, not with the parameter α (0.16 keeps a
+    # copy at α here; the next test keeps one at a faster rate)
     loaded = IL2S.load(model.save(tmp_path / "nshape.npz"))
     x = demos.stacked()[0][::50]
     assert loaded.alpha_ == model.alpha_ and (loaded.predict(x) == model.predict(x)).all()
