@@ -98,7 +98,7 @@ class IL2S(Learner):
     candidates    independently initialised models trained side by side (each with both anchors
                   under "auto": 2 x candidates models); fit keeps the one whose reproductions of
                   the demos stray least (their DTW, ``_reproduction_error``; ``selection_`` lists them).
-                  Batched, six models train in about twice the time of one (the default: 4 x 2 = 8)
+                  Batched: the copies train as one model with a leading copy dimension (the default: 4 x 2 = 8)
     checkpoints   how often every candidate is scored: at this many epochs evenly spaced over the
                   second half of training, each ranked at the better of α and 2α (α alone if
                   ``decay_rates`` < 2); the best candidate at its best checkpoint is kept,
@@ -461,9 +461,9 @@ class IL2S(Learner):
         # of one copy tend to strand the same starts). Without the slack a copy 7x worse than the best
         # was kept for bringing home the 3% of probes the best one stranded (lasa/Sshape seed 1: 527 mm
         # DTW instead of 68 mm); a fit that strands some is trained again guided (``far_field``).
-        # each copy's best checkpoint: the best of its ranks (16 checkpoints ranked at two rates, 0.16: lasa/all 52.2 mm
-        # against 53.4 with 4 at α, lower on 25 of 30 shapes; Sine and Multi_Models_2 came under twice the best other
-        # learner), where a copy that strays at α but traces the demos at 2α comes in with its best epoch
+        # each copy's best checkpoint: the best of its ranks (0.16: 16 checkpoints ranked at two rates instead of 4 at
+        # α; the plugin README's "0.16" gives the figures), where a copy that strays at α but traces the demos at 2α
+        # comes in with its best epoch
         best = np.argmin(np.where(np.isfinite(ranks), ranks, np.inf), axis=0)
         # each copy's best checkpoint scored again at faster certified decay rates: it answers with the
         # rate that reproduces the demos best (lasa/NShape seed 0: the tangent copy 681 mm at α, 105 at 2α)
