@@ -449,6 +449,25 @@ def _predict(x, theta, layout, work, f):
             f[r, j] = 0.0 if at_goal else (fhat[j] - c * grad_v[j]) * scale[j]
 
 
+@numba.njit(cache=True, nogil=True)
+def _euler(x0, dt, theta, layout, work, out):
+    """Euler steps x_{k+1} = x_k + dt[:, k] f(x_k) from the rows of x0, each state into out (n, K + 1, dim).
+
+    ``rollout.euler``'s arithmetic with ``_predict`` inside one loop, bit for bit (no fastmath here: a
+    contracted multiply-add would round otherwise), and without the GIL: a fit scores its checkpoints in a
+    thread beside the training (``IL2S._train_and_select``)."""
+    n, dim = x0.shape
+    x = x0.copy()
+    f = np.empty((n, dim))
+    out[:, 0] = x0
+    for k in range(dt.shape[1]):
+        _predict(x, theta, layout, work, f)
+        for i in range(n):
+            for j in range(dim):
+                x[i, j] = x[i, j] + dt[i, k] * f[i, j]
+                out[i, k + 1, j] = x[i, j]
+
+
 @numba.njit(**_JIT)
 def _evaluate(x, theta, layout, work, f, fhat, V, grad_v, corr):
     """f, f̂, V, ∇V and the correction term f̂ − f at the rows of x (data units in and out)."""
@@ -636,6 +655,19 @@ class QueryPath:
         f = np.empty((len(x), self.dim))
         _predict(x, self.theta, self.layout, self.work, f)  # any strides: numba compiles per layout
         return f
+
+    def euler(self, x0: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        """``dsbench.rollout.euler(self.predict, x0, dt)``, the same bits (tested), in one compiled loop that
+        releases the GIL; fewer than ``BATCH`` starts (the compiled row path), else through ``rollout.euler``."""
+        x0, dt = np.ascontiguousarray(x0, dtype=float), np.ascontiguousarray(dt, dtype=float)
+        if len(x0) >= BATCH:
+            from dsbench import rollout
+
+            return rollout.euler(self.predict, x0, dt)
+        out = np.empty((len(x0), dt.shape[1] + 1, self.dim))
+        # scratch of its own: the loop runs without the GIL, beside any other call on this model
+        _euler(x0, dt, self.theta, self.layout, np.empty_like(self.work), out)
+        return out
 
     def parts(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """f̂, V, ∇V, the correction term (what the projection subtracts from f̂) and f at the rows of x (data units)."""

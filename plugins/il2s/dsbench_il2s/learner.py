@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import functools
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -103,7 +104,8 @@ class IL2S(Learner):
                   second half of training, each ranked at the better of α and 2α (α alone if
                   ``decay_rates`` < 2); the best candidate at its best checkpoint is kept,
                   unless its flow strands a start near the demos (``_returns_home``): then the
-                  next best that does not
+                  next best that does not. A thread scores each checkpoint while the copies train on
+                  (the same fit, bit for bit, with a core to spare in less time)
     survivors     how many copies train on after the halving: those scoring best there (the others stop,
                   and stay candidates with the checkpoints they reached; 0: every copy trains to the end)
     halving       when the copies are cut to the survivors, as a fraction of the epochs (0.5: at epoch 250
@@ -401,6 +403,12 @@ class IL2S(Learner):
         # some shapes drive gradients into subnormal floats, which the CPU handles ~100x slower:
         # flushing them to zero made Angle's fit 2.8x faster (and stays deterministic)
         torch.set_flush_denormal(True)
+        # the checkpoints are scored in a thread of their own while the copies train on (0.17): a score is a
+        # function of its snapshot alone, the rollouts and DTW run compiled without the GIL, and one thread runs
+        # them in the order they were asked for, so a fit is the same bit for bit, on one core or more. The
+        # thread flushes subnormals too, as the scoring did in this thread before
+        pool = ThreadPoolExecutor(1, thread_name_prefix="il2s-score", initializer=torch.set_flush_denormal,
+                                  initargs=(True,))
         try:
             X = torch.from_numpy(X).to(getattr(torch, TRAIN_DTYPE))
             Y = torch.from_numpy(Y).to(getattr(torch, TRAIN_DTYPE))
@@ -417,8 +425,8 @@ class IL2S(Learner):
             _initialise(model, [i for i, _, _ in plan], int(self.seed))
             run = _Training(model, X, Y, weight, self)
             bar = tqdm(total=epochs, desc=f"il2s fit ({len(plan)} candidates)", leave=False, disable=None)
-            # per checkpoint: every copy's score at α, its rank (the better of α and 2α) and exported state (NaN,
-            # None: stopped)
+            # per checkpoint: every copy's score at α, its rank (the better of α and 2α), each as the thread's
+            # future, and its exported state (None: stopped)
             scores, ranks, snapshots = [], [], []
             survivors, cut = int(self.survivors), max(1, round(epochs * float(self.halving)))
             halves = 0 < survivors < len(plan) and cut < marks[-1]  # survivors=0: every copy trains to the end
@@ -432,9 +440,9 @@ class IL2S(Learner):
                                    "damping_start": np.array(start),
                                    "trained_compiled": np.array(run.compiled),
                                    "beta": np.array(float(self.beta)), "anchor_tangent": np.array(plan[k][1] == "tangent")}
-                now = [np.nan if e is None else _reproduction_error(self._query_path(e), demos) for e in exported]
+                now = [None if e is None else pool.submit(self._score, e, demos) for e in exported]
                 # and at 2α, as the selection ranks copies at their best rate (``_at_two_rates``)
-                both = self._at_two_rates(now, exported, demos)
+                both = self._at_two_rates(now, exported, demos, pool)
                 if event in marks:
                     scores.append(now)
                     ranks.append(both)
@@ -447,11 +455,14 @@ class IL2S(Learner):
                     # better of α and 2α in all 6 (NShape's strays at α and traces the N at 2α). The survivors train
                     # on as beside all of them, up to rounding (a copy's products round by where it sits in the
                     # batch); the others stop, candidates with the checkpoints they reached
+                    both = _results(both)
                     ranked = np.where(np.isfinite(both), both, np.inf)
                     run.keep(sorted(sorted(range(len(plan)), key=lambda k: (ranked[k], k))[:survivors]))
                     halving = (event, both)
             bar.close()
+            scores, ranks = [_results(row) for row in scores], [_results(row) for row in ranks]
         finally:
+            pool.shutdown(cancel_futures=True)
             torch.set_num_threads(threads)
             torch.set_flush_denormal(False)  # torch's default; it has no getter to restore a caller's choice
         scores, ranks = np.array(scores), np.array(ranks)
@@ -484,26 +495,18 @@ class IL2S(Learner):
         home = np.full(scores.shape, -1.0)  # the fraction of probe starts brought home; -1: not checked
         mark, kept = best[order[0]], order[0]
         bound = (1.0 + float(self.slack)) * score[kept]
-        for k in order:
-            m = best[k]
-            if not np.isfinite(score[k]) or score[k] > bound:  # the best copy is within it (slack >= 0)
-                break
+        # the copies within the slack, best first (the best copy is one of them, unless no copy scores finite)
+        within = [k for k in order if np.isfinite(score[k]) and score[k] <= bound]
+        # each one's best checkpoint, then, if none brings every probe home, up to ``PROBE_RETRIES`` of their other
+        # checkpoints that score within the slack at α, best first, before the faster decay of ``fit``
+        retries = sorted((scores[m, k], m, k) for k in within for m in range(len(scores))
+                         if m != best[k] and scores[m, k] <= bound)
+        for m, k in [(best[k], k) for k in within] + [(m, k) for _, m, k in retries[:PROBE_RETRIES]]:
             home[m, k] = _returns_home(self._query_path(snapshots[m][k]), demos)
             if home[m, k] > home[mark, kept]:
                 mark, kept = m, k
             if home[m, k] == 1.0:
                 break
-        if home[mark, kept] < 1.0:
-            # no best checkpoint within the slack brings every probe home: the copies' other checkpoints that score
-            # within it at α, best first (``PROBE_RETRIES``), before the faster decay of ``fit``
-            others = sorted((scores[m, k], m, k) for k in order for m in range(len(scores))
-                            if score[k] <= bound and home[m, k] < 0 and scores[m, k] <= bound)
-            for _, m, k in others[:PROBE_RETRIES]:
-                home[m, k] = _returns_home(self._query_path(snapshots[m][k]), demos)
-                if home[m, k] > home[mark, kept]:
-                    mark, kept = m, k
-                if home[m, k] == 1.0:
-                    break
         selection = {"selection_scores": scores, "selection_epochs": np.array(marks), "selection_home": home,
                      "selection_tangent": np.array([a == "tangent" for _, a, _ in plan]),
                      "selection_warped": np.array([w for _, _, w in plan]),
@@ -522,14 +525,20 @@ class IL2S(Learner):
         # the loss history up to the kept checkpoint (later epochs only appended to it)
         return {**snapshots[mark][kept], **selection}, run.history[kept, : marks[mark]].copy(), unchecked
 
-    def _at_two_rates(self, now: list[float], exported: list, demos) -> list[float]:
-        """Each copy's score ``now`` (at α) and, if ``decay_rates`` >= 2, the better of it and its score at 2α: how
-        the halving and the checkpoints rank copies (the selection then answers each at its best rate). lasa/NShape's
-        tangent copies stray at α and trace the N at 2α (0.9.0 seed 0: 681 mm at α, 105 at 2α)."""
+    def _at_two_rates(self, now: list, exported: list, demos, pool) -> list:
+        """Each copy's score ``now`` (at α, the thread's future) and, if ``decay_rates`` >= 2, the better of it and its
+        score at 2α: how the halving and the checkpoints rank copies (the selection then answers each at its best
+        rate), as futures of ``pool``. lasa/NShape's tangent copies stray at α and trace the N at 2α (0.9.0 seed 0:
+        681 mm at α, 105 at 2α)."""
         if int(self.decay_rates) < 2:
             return list(now)
-        return [v if e is None else min(v, _reproduction_error(
-            self._query_path({**e, "alpha": np.array(2.0 * float(self.alpha))}), demos)) for v, e in zip(now, exported)]
+        twice = [None if e is None else pool.submit(self._score, {**e, "alpha": np.array(2.0 * float(self.alpha))},
+                                                    demos) for e in exported]
+        return [v if w is None else _Better(v, w) for v, w in zip(now, twice)]
+
+    def _score(self, state: dict[str, np.ndarray], demos) -> float:
+        """How far the reproductions of a snapshot (at the rate it holds, else ``alpha``) stray from the demos."""
+        return _reproduction_error(self._query_path(state), demos)
 
     # -- queries ----------------------------------------------------------------------------
     def predict(self, x):
@@ -617,6 +626,21 @@ class IL2S(Learner):
         # since 0.14: whether the kept copy scored beyond the slack, kept for bringing every probe home
         out.update(past_slack=bool(s.get("selection_past_slack", False)))
         return out
+
+
+class _Better:
+    """The better of two scores that are futures of the scoring thread, once both are in (``_results``)."""
+
+    def __init__(self, a, b):
+        self.a, self.b = a, b
+
+    def result(self) -> float:
+        return min(self.a.result(), self.b.result())
+
+
+def _results(futures: list) -> list[float]:
+    """The scores of a checkpoint's futures, in the copies' order (NaN: a copy no longer training)."""
+    return [np.nan if f is None else f.result() for f in futures]
 
 
 class _Training:
@@ -822,7 +846,6 @@ def _reproduction_error(path, demos) -> float:
     ratio of the first group's workspace size to its own, so an error counts as much in either and
     the score is in the first unit.
     """
-    from dsbench import rollout
     from dsbench.metrics import dtw
 
     sizes = demos.group_workspace_sizes()
@@ -830,11 +853,26 @@ def _reproduction_error(path, demos) -> float:
     for (_, idx), size in zip(demos.unit_groups, sizes):
         weights[idx] = sizes[0] / max(size, 1e-12)
     errors = []
-    for r, demo in zip(rollout.reproduce(path.predict, demos), demos):
+    for r, demo in zip(_reproductions(path, demos), demos):
         if not np.all(np.isfinite(r)):
             return float("inf")
         errors.append(dtw(r * weights, demo.x * weights))
     return float(np.mean(errors))
+
+
+def _reproductions(path, demos) -> list[np.ndarray]:
+    """``dsbench.rollout.reproduce(path.predict, demos)`` bit for bit (tested), through the query path's compiled
+    Euler loop (``QueryPath.euler``), which releases the GIL: each demo from its first state at its own time step,
+    as many states; a shorter demo's padding steps have dt = 0. Any other ``path`` (a test's) needs only predict."""
+    from dsbench import rollout
+
+    lengths = [len(d) for d in demos]
+    dt = np.zeros((len(demos), max(lengths) - 1))
+    for row, demo in zip(dt, demos):
+        row[: len(demo) - 1] = demo.dt
+    x0 = np.stack([d.x[0] for d in demos])
+    states = path.euler(x0, dt) if isinstance(path, QueryPath) else rollout.euler(path.predict, x0, dt)
+    return [states[i, :n] for i, n in enumerate(lengths)]
 
 
 def _group_scales(x: np.ndarray, demos) -> np.ndarray:

@@ -696,3 +696,72 @@ def test_other_checkpoints_are_probed_when_every_best_one_strands_a_probe_start(
     monkeypatch.setattr(module, "_returns_home", lambda path, demos: checked.append(path) or 0.5)
     IL2S(**common).fit(gshape)
     assert len(checked) == 4 + min(4, module.PROBE_RETRIES)  # every best checkpoint, then the other four
+
+
+def test_the_selections_rollouts_are_the_protocols_bit_for_bit(trained, gshape):
+    """0.17: the fit reproduces the demos through the query path's compiled Euler loop (``QueryPath.euler``, without the
+    GIL); its states are ``dsbench.rollout``'s, bit for bit, padding of a shorter demo and a diverging start included."""
+    from dsbench import rollout
+    from dsbench_il2s.inference import BATCH
+    from dsbench_il2s.learner import _reproductions
+
+    path = trained._path
+    ours, theirs = _reproductions(path, gshape), rollout.reproduce(path.predict, gshape)
+    assert len(ours) == len(theirs) and all(np.array_equal(a, b) for a, b in zip(ours, theirs))
+    rng = np.random.default_rng(0)
+    x0 = np.vstack([rng.uniform(-60, 60, (5, 2)), [[1e308, -1e308]]])  # the last one overflows at once
+    dt = rng.uniform(0.0, 0.05, (6, 40))
+    dt[2, 25:] = 0.0  # a shorter demo's padding holds it still
+    ours, theirs = path.euler(x0, dt), rollout.euler(path.predict, x0, dt)
+    assert not np.isfinite(ours[-1, -1]).all()
+    np.testing.assert_array_equal(ours, theirs)
+    many = rng.uniform(-60, 60, (BATCH, 2))  # from BATCH starts on, predict's own (vectorised) path
+    np.testing.assert_array_equal(path.euler(many, dt[:1].repeat(BATCH, 0)),
+                                  rollout.euler(path.predict, many, dt[:1].repeat(BATCH, 0)))
+
+
+class _Inline:
+    """A stand-in for the scoring thread's pool: every task runs at once, in the caller's thread."""
+
+    def __init__(self, *args, initializer=None, initargs=(), **kwargs):
+        pass
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+
+        done = Future()
+        done.set_result(fn(*args))
+        return done
+
+    def shutdown(self, **kwargs):
+        pass
+
+
+def test_scoring_in_a_thread_beside_the_training_changes_no_bit(gshape, monkeypatch):
+    """0.17: the checkpoints are scored in a thread while the copies train on; the fit is the one that scores them in
+    the training's own thread, bit for bit (its selection, its kept weights, its answers)."""
+    import dsbench_il2s.learner as module
+
+    params = dict(candidates=2, checkpoints=3, epochs=16, subsample=20, seed=3, far_field="free", decay_rates=2)
+    threaded = IL2S(**params).fit(gshape)
+    monkeypatch.setattr(module, "ThreadPoolExecutor", _Inline)
+    inline = IL2S(**params).fit(gshape)
+    a, b = threaded.state_dict(), inline.state_dict()
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    assert np.isfinite(a["selection_scores"]).sum() > 0
+
+
+def test_no_probe_check_when_no_copy_scores_finite(gshape, monkeypatch):
+    """When every copy's reproductions diverge, the slack's bound is inf: no checkpoint is within it, so none is
+    probed (0.16 probed up to PROBE_RETRIES checkpoints scoring inf); the fit still returns a model."""
+    import dsbench_il2s.learner as module
+
+    monkeypatch.setattr(module.IL2S, "_faster_decay", _selection_only)
+    monkeypatch.setattr(module, "_reproduction_error", lambda path, demos: float("inf"))
+    checked = []
+    monkeypatch.setattr(module, "_returns_home", lambda path, demos, stride=4: checked.append(path) or 0.5)
+    model = IL2S(candidates=1, checkpoints=2, epochs=8, subsample=20, seed=4, far_field="free").fit(gshape)
+    assert checked == [] and (model.selection_["home"] == -1).all()
+    assert np.isfinite(model.predict(gshape.stacked()[0][:3])).all()
