@@ -271,7 +271,9 @@ class IL2S(Learner):
         # calls first: a model of one unit per network has their types (the layers are packed in one vector)
         tiny = {"fc_layers": np.array(1), "fc0_w": np.eye(2), "fc0_b": np.zeros(2), "icnn_widths": np.array([1]),
                 "icnn_W": np.ones((2, 2)), "icnn_b": np.zeros(2), "icnn_U0": np.ones((1, 1)), "scale": np.ones(2)}
-        QueryPath(tiny, alpha=0.25, eps=0.01, d=0.1, kind="smooth_relu").predict(np.ones((1, 2)))
+        path = QueryPath(tiny, alpha=0.25, eps=0.01, d=0.1, kind="smooth_relu")
+        path.predict(np.ones((1, 2)))
+        path.euler(np.ones((1, 2)), np.zeros((1, 1)))  # the selection's rollouts (0.17)
 
     def _check_params(self) -> None:
         """Refuse bad values before training (the driver calls this before any job starts)."""

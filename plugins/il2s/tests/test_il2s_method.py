@@ -628,16 +628,17 @@ def test_warm_up_loads_the_query_kernels_that_a_fit_then_calls_without_compiling
         "from dsbench.lasa import load_shape\n"
         "from dsbench_il2s import inference\n"
         "from dsbench_il2s.learner import IL2S\n"
-        "assert not inference._predict.signatures\n"
+        "assert not inference._predict.signatures and not inference._euler.signatures\n"
         "IL2S.warm_up()\n"
-        "after = len(inference._predict.signatures)\n"
+        "after = len(inference._predict.signatures), len(inference._euler.signatures)\n"
         "model = IL2S(candidates=1, checkpoints=1, epochs=2, subsample=20, far_field='free').fit(load_shape('GShape'))\n"
         "model.predict(np.ones((1, 2)))\n"
-        "print(after, len(inference._predict.signatures))\n"
+        "print(*after, len(inference._predict.signatures), len(inference._euler.signatures))\n"
     )
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.split() == ["1", "1"]  # one signature, the warm-up's: the fit and the query reuse it
+    # one signature each, the warm-up's: the fit's selection rollouts (0.17: ``_euler``) and the query reuse them
+    assert done.stdout.split() == ["1", "1", "1", "1"]
 
 
 def test_a_checkpoint_is_ranked_at_the_better_of_alpha_and_two_alpha(gshape, monkeypatch):
