@@ -254,13 +254,18 @@ def _by_learner(rows: pd.DataFrame) -> str:
 def latest(df: pd.DataFrame) -> pd.DataFrame:
     """One row per (learner, parameters, dataset, seed, fold): the newest, so a rerun under a new plugin
     version supersedes the old row instead of being pooled with it. Datasets get their short names;
-    ``fold`` is -1 for rows that score every demo (protocol v2, and rows written before folds existed)."""
+    ``fold`` is -1 for rows that score every demo (protocol v2, and rows written before folds existed).
+
+    The rows come back in the order of that identity, not of the store's file names (the cache keys): a mean
+    pools its values in row order, and floating-point sums depend on the order, so the same results under new
+    keys (a rerun after a code change that moved no metric) make the same table to the last bit."""
     from dsbench.runner import short_dataset_name
 
+    identity = ["learner", "params", "dataset", "seed", "fold"]
     df = df.copy()
     df["fold"] = df["fold"].fillna(-1).astype(int) if "fold" in df.columns else -1
     ordered = df.sort_values("date", kind="stable")
-    out = ordered.drop_duplicates(["learner", "params", "dataset", "seed", "fold"], keep="last").sort_index().copy()
+    out = ordered.drop_duplicates(identity, keep="last").sort_values(identity, kind="stable").copy()
     out["dataset"] = out["dataset"].map(short_dataset_name)
     return out
 

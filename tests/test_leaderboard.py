@@ -134,3 +134,24 @@ def test_an_entry_on_one_shape_beside_full_entries_is_listed_not_ranked():
     # with no entry on enough datasets, nothing is set apart: all ranked by mean, no intervals
     few = summary(df[df["dataset"].isin(["lasa/GShape", "lasa/PShape"])], metrics=("dtw",))[0].set_index("entry")
     assert not few["partial"].any() and few.loc["a[k=2]", "rank_dtw"] == 1
+
+
+def test_the_same_rows_under_other_keys_make_the_same_table_to_the_last_bit():
+    # a rerun after a code change that moved no metric stores equal rows under new keys (file names), so the
+    # store reads them in another order; floating-point sums depend on the order, the table must not
+    df = six_shapes(gap=0.5, seeds=(0, 1, 2))
+    rng = np.random.default_rng(3)
+    df["values"] = [json.dumps({"dtw": list(rng.uniform(0.1, 100.0, 3) * 10.0 ** rng.integers(-3, 4)),
+                                "convergence": [1.0]}) for _ in range(len(df))]
+    shuffled = df.sample(frac=1.0, random_state=7).reset_index(drop=True)
+    shuffled["key"] = [f"k{i:03d}" for i in range(len(shuffled))]
+
+    def naive_mean(rows):  # what pooling in the store's order gives: not the same bits in both orders
+        return np.mean([v for s in rows[rows["learner"] == "a"]["values"] for v in json.loads(s)["dtw"]])
+
+    assert naive_mean(df) != naive_mean(shuffled)  # the data can tell the orders apart
+    first, _ = summary(df, metrics=("dtw", "convergence"))
+    second, _ = summary(shuffled, metrics=("dtw", "convergence"))
+    pd.testing.assert_frame_equal(first, second, check_exact=True)
+    assert render(df, "csv", metrics=("dtw",)) == render(shuffled, "csv", metrics=("dtw",))
+    assert render(df, "md", metrics=("dtw",)) == render(shuffled, "md", metrics=("dtw",))
