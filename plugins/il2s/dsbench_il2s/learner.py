@@ -20,6 +20,9 @@ demos by DTW (``_reproduction_error``), instead of trusting one draw. The projec
 any decay rate it is evaluated with, so each candidate is also scored at a few faster rates
 α' > α (a stronger certificate) and answers with its best (``decay_rates``). Only the copies that
 score best at mid-training train to the end (``survivors``, ``halving``: successive halving).
+A plain fit whose kept model still reproduces the demos poorly (a convex V cannot follow them: lasa/NShape)
+is fitted again with warped and plain copies side by side, and the better of the two fits is kept
+(``warp_fallback``).
 """
 
 from __future__ import annotations
@@ -69,6 +72,10 @@ FAR_FIELDS = ("auto", "free", "guided")
 #: on a machine; a short fit (the tests') trains eagerly. A fit records how it trained (``trained_compiled`` in
 #: its state).
 COMPILE_STEPS, COMPILES = 1000, ("auto", True, False)
+
+#: the second fit of ``warp_fallback``: the settings of the side-by-side entry (leaderboards/lasa-warp.toml), warped
+#: and plain copies trained together, two coupling layers of 8 units
+FALLBACK_WARP = {"warp_layers": 2, "warp_width": 8, "warp_plain": True}
 
 #: the decay rates a candidate is also scored with (``decay_rates`` of them): α·RATE_FACTOR, α·RATE_FACTOR², ...
 RATE_FACTOR = math.sqrt(2.0)
@@ -141,6 +148,11 @@ class IL2S(Learner):
                   networks) and keep whichever copy reproduces the demos best, as ``anchor="auto"`` does for
                   the anchors: 2 x the copies; a kept unwarped copy answers through the plain query path.
                   ``warped_`` says which was kept
+    warp_fallback when a fit without a warp keeps a model whose reproductions stray from the demos by more than
+                  this fraction of their reach (``_relative_error``: the mean DTW over √(samples per demo), an
+                  RMS distance, over the demos' largest distance to the goal), it fits again with FALLBACK_WARP
+                  (warped and plain copies side by side) and keeps that fit's model if it reproduces the demos
+                  better and brings as many probe starts home; ``fallback_`` says what happened. 0: never
     compile       compile the training step with torch.compile (True), train eagerly (False), or "auto":
                   compiled for a fit of at least COMPILE_STEPS steps when a C++ compiler is found. The
                   two round differently, and training is chaotic, so a compiled fit is another fit of the
@@ -188,6 +200,8 @@ class IL2S(Learner):
         "warp_width": "tanh units of each coupling layer of φ",
         "warp_bound": "bound on each coupling layer's log-scale",
         "warp_plain": "with a warp, also train each candidate without it and keep the better (true/false)",
+        "warp_fallback": "fit again with warped and plain copies when the reproductions stray by more than this "
+                         "fraction of the demos' reach (0: never)",
         "compile": "compile the training step: true, false, or auto (fits of at least "
                    f"{COMPILE_STEPS} steps, if a C++ compiler is found)",
     }
@@ -224,6 +238,7 @@ class IL2S(Learner):
         warp_width: int = 16,
         warp_bound: float = 1.0,
         warp_plain: bool = False,
+        warp_fallback: float = 0.06,
         compile: str | bool = "auto",
     ):
         self.alpha = alpha
@@ -254,6 +269,7 @@ class IL2S(Learner):
         self.warp_width = warp_width
         self.warp_bound = warp_bound
         self.warp_plain = warp_plain
+        self.warp_fallback = warp_fallback
         self.compile = compile
 
     # -- training ---------------------------------------------------------------------------
@@ -287,6 +303,8 @@ class IL2S(Learner):
             raise ValueError(f"slack must be >= 0, got {self.slack}")
         if not float(self.beta) >= 0:
             raise ValueError(f"beta must be >= 0, got {self.beta}")
+        if not float(self.warp_fallback) >= 0:
+            raise ValueError(f"warp_fallback must be >= 0 (0: never), got {self.warp_fallback}")
         for name in ("candidates", "checkpoints", "subsample"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
@@ -336,11 +354,33 @@ class IL2S(Learner):
         state = {**state, "far_field_guided": np.array(guided)}
         if _home_of(state) < 1.0:
             state = self._faster_decay(state, demos)
-            if float(state.get("alpha_home", _home_of(state))) < 1.0:
+            if _final_home(state) < 1.0:
                 state, self.loss_history_ = self._past_the_slack(state, self.loss_history_, reserve, demos)
+        state, self.loss_history_ = self._warp_fallback(state, self.loss_history_, demos)
         self._set_state(state)
         self.dim_ = x.shape[1]
         return self
+
+    def _warp_fallback(self, state, history, demos):
+        """``state`` and ``history``, or those of a second fit with FALLBACK_WARP when this fit has no warp and its
+        kept model's relative reproduction error exceeds ``warp_fallback``: the second fit's model if it reproduces
+        the demos better and brings at least as many probe starts home. A convex V bends the flow wherever the
+        demos' distance to the goal rises and falls, so on a few shapes no plain copy follows them; the warp
+        (see ``warp_layers``) does, but costs a fit of twice the copies, and on the UR5e sets its copies that
+        reproduce best collide more often, so it runs only where the plain fit falls short. Set from the tuning
+        shapes: their plain fits' median relative error is 0.031 (seeds 0-2), the default is about twice that.
+        The state records both scores (``fallback_scores``) and which fit was kept (``fallback_kept``)."""
+        limit = float(self.warp_fallback)
+        if int(self.warp_layers) or not limit > 0:
+            return state, history
+        plain = _reproduction_error(self._query_path(state), demos)
+        if not _relative_error(plain, demos) > limit:  # an infinite score (a diverging rollout) falls back too
+            return state, history
+        second = type(self)(**{**self.get_params(), **FALLBACK_WARP}).fit(demos)
+        warped = _reproduction_error(second._path, demos)
+        better = warped < plain and _final_home(second._state) >= _final_home(state)
+        kept, kept_history = (second._state, second.loss_history_) if better else (state, history)
+        return {**kept, "fallback_scores": np.array([plain, warped]), "fallback_kept": np.array(better)}, kept_history
 
     def _faster_decay(self, state: dict[str, np.ndarray], demos) -> dict[str, np.ndarray]:
         """``state`` answering with the smallest α·DECAY_FACTORᵏ that brings every probe start home (α: the
@@ -590,6 +630,9 @@ class IL2S(Learner):
         self.far_field_ = "guided" if bool(state.get("far_field_guided", False)) else "free"
         #: whether the kept model builds V on a warp φ (``warp_layers``; with ``warp_plain`` the fit picks)
         self.warped_ = "warp_layers" in state and int(state["warp_layers"]) > 0
+        #: ``warp_fallback``: "not needed" (no second fit), "kept the first fit" or "kept the second fit"
+        self.fallback_ = ("not needed" if "fallback_kept" not in state
+                          else "kept the second fit" if bool(state["fallback_kept"]) else "kept the first fit")
         self._one_shape = (1, np.asarray(state["icnn_W"]).shape[1])
         #: the decay rate the model answers with: ``alpha``, the selection's faster rate, or ``_faster_decay``'s
         self.alpha_ = self._rate(state)
@@ -779,6 +822,21 @@ def _home_of(state: dict[str, np.ndarray]) -> float:
     """The fraction of probe starts the kept snapshot of a selection brings home."""
     m, k = state["selection_kept"]
     return float(state["selection_home"][m, k])
+
+
+def _final_home(state: dict[str, np.ndarray]) -> float:
+    """The fraction of probe starts a fitted model brings home at the rate it answers with (``_faster_decay``'s
+    check where that ran, else the selection's)."""
+    return float(state.get("alpha_home", _home_of(state)))
+
+
+def _relative_error(score: float, demos) -> float:
+    """A reproduction error (``_reproduction_error``: a mean DTW, the root of a sum of squared distances over at
+    least one pair per sample) as a fraction of the demos' reach: over √(samples per demo), an RMS distance, over
+    the first unit group's largest distance to the goal. The LASA shapes' plain fits: 0.006 (Line) to 0.09."""
+    states, _ = demos.stacked()
+    reach = float(np.linalg.norm(states[:, demos.unit_groups[0][1]], axis=1).max())
+    return score / max(reach * math.sqrt(float(np.mean([len(d) for d in demos]))), 1e-300)
 
 
 def _checkpoints(epochs: int, count: int) -> list[int]:

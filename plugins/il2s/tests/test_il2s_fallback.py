@@ -1,0 +1,100 @@
+"""``warp_fallback``: a plain fit that reproduces the demos poorly is fitted again with warped and plain copies side
+by side, and the better of the two fits is kept, recorded, saved and loaded."""
+
+import numpy as np
+import pytest
+
+import dsbench_il2s.learner as L
+from dsbench.lasa import load_shape
+from dsbench_il2s.learner import IL2S
+
+TINY = dict(subsample=20, candidates=1, checkpoints=1, far_field="free", seed=0)
+FALLBACK_KEYS = ("fallback_scores", "fallback_kept")
+
+
+@pytest.fixture(scope="module")
+def nshape():
+    return load_shape("NShape")
+
+
+def _alone(demos, **params):
+    """A fit without the fallback, as the fallback's first or second fit runs."""
+    return IL2S(warp_fallback=0.0, **TINY, **params).fit(demos)
+
+
+def _same_state(model, other):
+    ours = {k: v for k, v in model.state_dict().items() if k not in FALLBACK_KEYS}
+    theirs = other.state_dict()
+    assert ours.keys() == theirs.keys()
+    for k in theirs:
+        a, b = np.asarray(ours[k]), np.asarray(theirs[k])
+        assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), k
+
+
+@pytest.mark.parametrize("first_epochs, second_epochs, kept", [(2, 60, "second"), (60, 1, "first")])
+def test_a_poor_plain_fit_is_fitted_again_and_the_better_fit_kept(nshape, monkeypatch, tmp_path, first_epochs,
+                                                                  second_epochs, kept):
+    # the second fit trained much longer or much shorter than the first, so either may win, on any machine
+    monkeypatch.setattr(L, "FALLBACK_WARP", {**L.FALLBACK_WARP, "epochs": second_epochs})
+    model = IL2S(epochs=first_epochs, warp_fallback=1e-9, **TINY).fit(nshape)
+    first = _alone(nshape, epochs=first_epochs)
+    second = _alone(nshape, **L.FALLBACK_WARP)
+    scores = [L._reproduction_error(m._path, nshape) for m in (first, second)]
+    assert model.state_dict()["fallback_scores"].tolist() == scores  # both fits, as each would run alone
+    assert (scores[1] < scores[0]) == (kept == "second")
+    assert model.fallback_ == f"kept the {kept} fit" and bool(model.state_dict()["fallback_kept"]) == (kept == "second")
+    chosen = second if kept == "second" else first
+    _same_state(model, chosen)
+    assert model.warped_ == chosen.warped_ and model.alpha_ == chosen.alpha_
+    assert np.array_equal(model.loss_history_, chosen.loss_history_)
+    probe = np.random.default_rng(5).normal(size=(40, 2)) * 30
+    assert np.array_equal(model.predict(probe), chosen.predict(probe))
+    assert not model.predict(np.zeros((1, 2))).any()  # the goal stays an exact equilibrium either way
+    loaded = IL2S.load(model.save(tmp_path / "fallback.npz"))  # a plain model's parameters, either fit's state
+    assert loaded.fallback_ == model.fallback_ and loaded.warped_ == model.warped_
+    assert np.array_equal(loaded.predict(probe), model.predict(probe))
+
+
+def test_a_second_fit_that_strands_more_probe_starts_is_not_kept(nshape, monkeypatch):
+    monkeypatch.setattr(L, "FALLBACK_WARP", {**L.FALLBACK_WARP, "epochs": 60})
+    home = L._final_home
+    # the second fit reproduces better (the test above), but here it brings fewer probe starts home
+    monkeypatch.setattr(L, "_final_home", lambda state: home(state) - (0.5 if "warp_plain_fit" in state else 0.0))
+    monkeypatch.setattr(IL2S, "_set_state", _marking(IL2S._set_state))
+    model = IL2S(epochs=2, warp_fallback=1e-9, **TINY).fit(nshape)
+    scores = model.state_dict()["fallback_scores"]
+    assert scores[1] < scores[0] and model.fallback_ == "kept the first fit"
+
+
+def _marking(set_state):
+    """``_set_state`` that marks the states of fits with a warp (the fallback's second fit) for the test above."""
+    def wrapped(self, state):
+        if int(self.warp_layers):
+            state = {**state, "warp_plain_fit": np.array(True)}
+        set_state(self, state)
+    return wrapped
+
+
+def test_no_second_fit_when_the_first_reproduces_well_enough_or_is_warped(nshape):
+    plain = _alone(nshape, epochs=2)
+    relative = L._relative_error(L._reproduction_error(plain._path, nshape), nshape)
+    assert relative > 0
+    enough = IL2S(epochs=2, warp_fallback=relative * 1.001, **TINY).fit(nshape)
+    assert enough.fallback_ == "not needed" and not any(k in enough.state_dict() for k in FALLBACK_KEYS)
+    _same_state(enough, plain)
+    warped = IL2S(epochs=2, warp_fallback=1e-9, warp_layers=1, warp_width=4, **TINY).fit(nshape)
+    assert warped.fallback_ == "not needed"  # a fit with a warp is its own fallback
+
+
+def test_the_relative_error_is_an_rms_distance_over_the_demos_reach(nshape):
+    states, _ = nshape.stacked()
+    reach = np.linalg.norm(states, axis=1).max()
+    n = np.mean([len(d) for d in nshape])
+    # a reproduction off by a constant 1 % of the reach at every one of its n samples scores √n · 0.01 · reach
+    assert L._relative_error(np.sqrt(n) * 0.01 * reach, nshape) == pytest.approx(0.01, rel=1e-12)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan")])
+def test_a_bad_fallback_threshold_is_refused_before_training(bad):
+    with pytest.raises(ValueError, match="warp_fallback"):
+        IL2S(warp_fallback=bad)._check_params()
