@@ -16,7 +16,8 @@ from dsbench.runner import _row, make_jobs
 
 pytest.importorskip("dsbench_il2s")
 
-TINY = {"il2s": {"epochs": 2, "subsample": 25, "candidates": 1, "checkpoints": 1}}
+# two epochs reproduce poorly, so il2s would fit each model twice (its warp fallback): not what these tests are about
+TINY = {"il2s": {"epochs": 2, "subsample": 25, "candidates": 1, "checkpoints": 1, "warp_fallback": 0}}
 
 
 def counts(fig):
@@ -56,6 +57,16 @@ def test_model_figures(store, tmp_path, name, expected):
     assert_read_what_it_declares(ctx, name)
     paths = make_figures([name], out=tmp_path, results=store, overrides=TINY, executor=InlineExecutor)
     assert [p.suffix for p in paths] == [".png", ".pdf"] and all(p.stat().st_size > 5000 for p in paths)
+
+
+def test_the_ablations_fit_the_papers_method_without_the_warp_fallback(store):
+    # an ablation changes one part of the method: il2s's fallback would fit a warped model in place of a variant
+    # that reproduces poorly (PShape at 10 α) and hide what the figure shows; the default-model figures keep it
+    ctx = ctx_for(store)
+    for name in ("fig7", "fig9"):
+        params = [need.params for need in FIGURES[name].needs(ctx)]
+        assert len(params) in (2, 6) and all(p.get("warp_fallback") == 0 for p in params), name
+    assert all("warp_fallback" not in (need.params or {}) for need in FIGURES["fig6"].needs(ctx))
 
 
 def test_fig6_has_the_six_shapes(store):

@@ -151,14 +151,14 @@ def fig6(ctx: FigureContext):
         return _save_ready(fig, "Fig. 6: IL2S on the six LASA patterns")
 
 
-@needs(lambda ctx: [Need("il2s", ["lasa/GShape"], {"activation": a}) for a in ACTIVATIONS])
+@needs(lambda ctx: [Need("il2s", ["lasa/GShape"], _ablation({"activation": a})) for a in ACTIVATIONS])
 def fig7(ctx: FigureContext):
     """GShape with plain ReLU vs the smoothed ReLU; bottom row zooms on the goal."""
     demos = lasa.load_shape("GShape")
     with style() as plt:
         fig, axes = plt.subplots(2, 2, figsize=(9, 8.5))
         for col, activation in enumerate(ACTIVATIONS):
-            model = ctx.model("il2s", "lasa/GShape", {"activation": activation})
+            model = ctx.model("il2s", "lasa/GShape", _ablation({"activation": activation}))
             top, bottom = axes[0, col], axes[1, col]
             draw_field(top, model, demos)
             draw_demos(top, demos)
@@ -206,6 +206,13 @@ def _il2s_defaults() -> dict:
     return registry.learners().get("il2s")().get_params()
 
 
+def _ablation(params: dict) -> dict:
+    """IL2S parameters of an ablation (figs 7 and 9): the paper's method with one part changed, so without il2s
+    0.18's ``warp_fallback``, which would fit a warped model in place of a variant that reproduces poorly (α = 2.5
+    on PShape: 131 mm through the fallback, 198 without) and hide what the ablation shows."""
+    return {**params, "warp_fallback": 0} if "warp_fallback" in _il2s_defaults() else params
+
+
 def _fig9_settings(ctx: FigureContext) -> dict[str, list[tuple[dict, str]]]:
     """{what varies: [(IL2S parameters, label), ...]}: α over two decades around its default, 1-3 ICNN layers."""
     ctx.require("il2s")
@@ -213,8 +220,9 @@ def _fig9_settings(ctx: FigureContext) -> dict[str, list[tuple[dict, str]]]:
     alpha = float(defaults["alpha"])
     widths = list(defaults["icnn_widths"])
     return {
-        "α": [({"alpha": a}, f"α = {a:g}") for a in (alpha / 10, alpha, alpha * 10)],
-        "ICNN depth": [({"icnn_widths": [widths[0]] * n}, f"{n} hidden layer{'s' * (n > 1)}") for n in (1, 2, 3)],
+        "α": [(_ablation({"alpha": a}), f"α = {a:g}") for a in (alpha / 10, alpha, alpha * 10)],
+        "ICNN depth": [(_ablation({"icnn_widths": [widths[0]] * n}), f"{n} hidden layer{'s' * (n > 1)}")
+                       for n in (1, 2, 3)],
     }
 
 
