@@ -93,8 +93,10 @@ def demos_fingerprint(demos) -> str:
     return h.hexdigest()[:16]
 
 
-#: paths of generated outputs (git pathspecs), left out of the dirty check of ``git_revision``
-GENERATED = (":(exclude)leaderboards/*.md", ":(exclude)leaderboards/*.csv", ":(exclude)docs/gallery")
+#: paths of generated outputs (git pathspecs), left out of the dirty check of ``git_revision``: the tables, the
+#: gallery, and the speed record that ``make bench`` appends to (a run started after a bench was marked dirty by it)
+GENERATED = (":(exclude)leaderboards/*.md", ":(exclude)leaderboards/*.csv", ":(exclude)docs/gallery",
+             ":(exclude)benchmarks/speed.jsonl")
 
 
 @functools.lru_cache(maxsize=None)
