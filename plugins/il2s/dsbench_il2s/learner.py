@@ -20,9 +20,9 @@ demos by DTW (``_reproduction_error``), instead of trusting one draw. The projec
 any decay rate it is evaluated with, so each candidate is also scored at a few faster rates
 α' > α (a stronger certificate) and answers with its best (``decay_rates``). Only the copies that
 score best at mid-training train to the end (``survivors``, ``halving``: successive halving).
-A plain fit whose kept model still reproduces the demos poorly (a convex V cannot follow them: lasa/NShape)
-is fitted again with warped and plain copies side by side, and the better of the two fits is kept
-(``warp_fallback``).
+A plain fit whose kept model still reproduces the demos poorly (a convex V cannot follow them: lasa/NShape), or
+still strands probe starts (a V whose valley is so sharp that the protocol's Euler steps chatter across it), is
+fitted again with warped and plain copies side by side, and the better of the two fits is kept (``warp_fallback``).
 """
 
 from __future__ import annotations
@@ -150,9 +150,11 @@ class IL2S(Learner):
                   ``warped_`` says which was kept
     warp_fallback when a fit without a warp keeps a model whose reproductions stray from the demos by more than
                   this fraction of their reach (``_relative_error``: the mean DTW over √(samples per demo), an
-                  RMS distance, over the demos' largest distance to the goal), it fits again with FALLBACK_WARP
-                  (warped and plain copies side by side) and keeps that fit's model if it reproduces the demos
-                  better and brings as many probe starts home; ``fallback_`` says what happened. 0: never
+                  RMS distance, over the demos' largest distance to the goal), or one that still strands probe
+                  starts after every other remedy (faster decay, the copies past the slack), it fits again with
+                  FALLBACK_WARP (warped and plain copies side by side) and keeps that fit's model if it brings
+                  more probe starts home, or as many and reproduces the demos better; ``fallback_`` says what
+                  happened. 0: never
     compile       compile the training step with torch.compile (True), train eagerly (False), or "auto":
                   compiled for a fit of at least COMPILE_STEPS steps when a C++ compiler is found. The
                   two round differently, and training is chaotic, so a compiled fit is another fit of the
@@ -363,24 +365,33 @@ class IL2S(Learner):
 
     def _warp_fallback(self, state, history, demos):
         """``state`` and ``history``, or those of a second fit with FALLBACK_WARP when this fit has no warp and its
-        kept model's relative reproduction error exceeds ``warp_fallback``: the second fit's model if it reproduces
-        the demos better and brings at least as many probe starts home. A convex V bends the flow wherever the
-        demos' distance to the goal rises and falls, so on a few shapes no plain copy follows them; the warp
-        (see ``warp_layers``) does, but costs a fit of twice the copies, and on the UR5e sets its copies that
-        reproduce best collide more often, so it runs only where the plain fit falls short. Set from the tuning
-        shapes: their plain fits' median relative error is 0.031 (seeds 0-2), the default is about twice that.
-        The state records both scores (``fallback_scores``) and which fit was kept (``fallback_kept``)."""
+        kept model's relative reproduction error exceeds ``warp_fallback`` or it strands probe starts: the second
+        fit's model if it brings more probe starts home, or as many and reproduces the demos better.
+
+        A convex V bends the flow wherever the demos' distance to the goal rises and falls, so on a few shapes no
+        plain copy follows them; the warp (see ``warp_layers``) does, but costs a fit of twice the copies, and on
+        the UR5e sets its copies that reproduce best collide more often, so it runs only where the plain fit falls
+        short. The error threshold is set from the tuning shapes: their plain fits' median relative error is 0.031
+        (seeds 0-2), the default is about twice that. A plain fit that strands probes at every faster rate and past
+        the slack is a certified flow whose rollouts do not all come home, which convergence comes before: on the
+        2-core AVX-512 VM lasa/BendedLine seed 0 kept a copy whose V has a valley so narrow that the protocol's Euler
+        steps chatter across it (98.7 % of the probes and 95 of 100 random starts home at every rate up to 6α; with
+        a tenth of the step, 2α brings them home); its warped fit brings every start home at 30.9 mm against 26.4.
+        The state records both fits' scores (``fallback_scores``), the probe starts each brings home
+        (``fallback_homes``) and which was kept (``fallback_kept``)."""
         limit = float(self.warp_fallback)
         if int(self.warp_layers) or not limit > 0:
             return state, history
-        plain = _reproduction_error(self._query_path(state), demos)
-        if not _relative_error(plain, demos) > limit:  # an infinite score (a diverging rollout) falls back too
+        plain, home = _reproduction_error(self._query_path(state), demos), _final_home(state)
+        # an infinite score (a diverging rollout) falls back too
+        if not (_relative_error(plain, demos) > limit or home < 1.0):
             return state, history
         second = type(self)(**{**self.get_params(), **FALLBACK_WARP}).fit(demos)
-        warped = _reproduction_error(second._path, demos)
-        better = warped < plain and _final_home(second._state) >= _final_home(state)
+        warped, second_home = _reproduction_error(second._path, demos), _final_home(second._state)
+        better = second_home > home or (second_home == home and warped < plain)
         kept, kept_history = (second._state, second.loss_history_) if better else (state, history)
-        return {**kept, "fallback_scores": np.array([plain, warped]), "fallback_kept": np.array(better)}, kept_history
+        return {**kept, "fallback_scores": np.array([plain, warped]), "fallback_homes": np.array([home, second_home]),
+                "fallback_kept": np.array(better)}, kept_history
 
     def _faster_decay(self, state: dict[str, np.ndarray], demos) -> dict[str, np.ndarray]:
         """``state`` answering with the smallest α·DECAY_FACTORᵏ that brings every probe start home (α: the

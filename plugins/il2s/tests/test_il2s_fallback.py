@@ -1,5 +1,5 @@
-"""``warp_fallback``: a plain fit that reproduces the demos poorly is fitted again with warped and plain copies side
-by side, and the better of the two fits is kept, recorded, saved and loaded."""
+"""``warp_fallback``: a plain fit that reproduces the demos poorly, or strands probe starts, is fitted again with warped
+and plain copies side by side, and the better of the two fits is kept, recorded, saved and loaded."""
 
 import numpy as np
 import pytest
@@ -9,7 +9,7 @@ from dsbench.lasa import load_shape
 from dsbench_il2s.learner import IL2S
 
 TINY = dict(subsample=20, candidates=1, checkpoints=1, far_field="free", seed=0)
-FALLBACK_KEYS = ("fallback_scores", "fallback_kept")
+FALLBACK_KEYS = ("fallback_scores", "fallback_homes", "fallback_kept", "warp_plain_fit")
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,7 @@ def _alone(demos, **params):
 
 def _same_state(model, other):
     ours = {k: v for k, v in model.state_dict().items() if k not in FALLBACK_KEYS}
-    theirs = other.state_dict()
+    theirs = {k: v for k, v in other.state_dict().items() if k not in FALLBACK_KEYS}
     assert ours.keys() == theirs.keys()
     for k in theirs:
         a, b = np.asarray(ours[k]), np.asarray(theirs[k])
@@ -64,6 +64,42 @@ def test_a_second_fit_that_strands_more_probe_starts_is_not_kept(nshape, monkeyp
     model = IL2S(epochs=2, warp_fallback=1e-9, **TINY).fit(nshape)
     scores = model.state_dict()["fallback_scores"]
     assert scores[1] < scores[0] and model.fallback_ == "kept the first fit"
+
+
+@pytest.mark.parametrize("second_strands", [False, True])
+def test_a_plain_fit_that_strands_probe_starts_is_fitted_again_and_the_fit_bringing_more_home_kept(
+        nshape, monkeypatch, second_strands):
+    # the plain fit reproduces well (no threshold is crossed) but strands half the probe starts; the second fit
+    # reproduces worse (1 epoch) and brings every probe home, or (second_strands) reproduces as well and brings fewer
+    home = L._final_home
+    monkeypatch.setattr(L, "_final_home", lambda state: home(state) - (
+        (0.9 if second_strands else 0.0) if "warp_plain_fit" in state else 0.5))
+    monkeypatch.setattr(IL2S, "_set_state", _marking(IL2S._set_state))
+    monkeypatch.setattr(L, "FALLBACK_WARP", {**L.FALLBACK_WARP, "epochs": 60 if second_strands else 1})
+    model = IL2S(epochs=60, warp_fallback=10.0, **TINY).fit(nshape)
+    first = _alone(nshape, epochs=60)
+    second = _alone(nshape, **L.FALLBACK_WARP)
+    assert home(first._state) == home(second._state) == 1.0  # both bring every probe home unpatched
+    homes = model.state_dict()["fallback_homes"].tolist()
+    assert homes == pytest.approx([0.5, 0.1] if second_strands else [0.5, 1.0], abs=1e-12)
+    plain, warped = model.state_dict()["fallback_scores"]
+    assert plain == L._reproduction_error(first._path, nshape) and warped == L._reproduction_error(second._path, nshape)
+    assert L._relative_error(plain, nshape) < 10.0  # the strand alone made the second fit
+    if second_strands:  # it reproduces at least as well, but convergence comes first
+        assert warped <= plain and model.fallback_ == "kept the first fit"
+        _same_state(model, first)
+    else:  # it reproduces worse, and is kept for bringing every start home
+        assert warped > plain and model.fallback_ == "kept the second fit"
+        _same_state(model, second)
+
+
+def test_a_plain_fit_that_brings_every_probe_home_and_reproduces_well_is_not_fitted_again(nshape, monkeypatch):
+    calls = []
+    monkeypatch.setattr(L, "FALLBACK_WARP", {**L.FALLBACK_WARP, "epochs": 1})
+    fit = IL2S.fit
+    monkeypatch.setattr(IL2S, "fit", lambda self, demos: calls.append(int(self.warp_layers)) or fit(self, demos))
+    model = IL2S(epochs=60, warp_fallback=10.0, **TINY).fit(nshape)
+    assert L._final_home(model.state_dict()) == 1.0 and calls == [0] and model.fallback_ == "not needed"
 
 
 def _marking(set_state):
