@@ -103,7 +103,7 @@ def test_a_plain_fit_that_brings_every_probe_home_and_reproduces_well_is_not_fit
 
 
 def _marking(set_state):
-    """``_set_state`` that marks the states of fits with a warp (the fallback's second fit) for the test above."""
+    """``_set_state`` that marks the states of fits with a warp (the fallback's second fit) for the tests above."""
     def wrapped(self, state):
         if int(self.warp_layers):
             state = {**state, "warp_plain_fit": np.array(True)}
