@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 PLUGINS := $(sort $(dir $(wildcard plugins/*/pyproject.toml)))
 JOBS ?= 2
 
-.PHONY: env leaderboard test bench browser clean
+.PHONY: env leaderboard test bench reproducibility browser clean
 
 env: $(VENV)/.installed
 
@@ -59,6 +59,11 @@ browser:
 # appended to benchmarks/speed.jsonl (machine, revision, date), then a table with medians and the targets
 bench: env
 	$(BIN)/python benchmarks/speed.py
+
+# do this machine's fits agree with other machines' to the bit? one job per learner under native and portable
+# numerics (dsbench/numerics.py), appended to benchmarks/reproducibility.jsonl and compared with its other machines
+reproducibility: env
+	$(BIN)/python benchmarks/reproducibility.py
 
 clean:
 	rm -rf $(VENV) results

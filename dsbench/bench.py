@@ -40,8 +40,10 @@ def bench(learners: list[str], dataset: str, params: dict[str, dict] | None = No
         rows.append({"learner": name, "params": kw, "fit_s": fit_s,
                      "infer_us": single_state_us(learner, x, calls), "infer_calls": calls,
                      "throughput": batch_throughput(learner, starts)})
+    from dsbench import numerics
+
     report = {"dataset": dataset, "machine": provenance.machine(), "git": provenance.git_revision(),
-              "date": provenance.now(), "learners": rows}
+              "numerics": numerics.current(), "date": provenance.now(), "learners": rows}
     if sim:
         report["sim"] = sim_speed()
     return report

@@ -166,19 +166,37 @@ def _learner_names(given: list[str] | None, datasets=None) -> list[str]:
     return [n for n in names if applies(n)]
 
 
+def _numerics_of_run(chosen: str | None, executor: str) -> str:
+    """The run's numerics: the flag's or run file's, else DSBENCH_NUMERICS's; refused where its jobs cannot run so."""
+    from dsbench import numerics
+
+    mode = chosen or numerics.requested()
+    clash = numerics.conflicts() if mode == "portable" else []
+    if clash:
+        raise DsbenchError(f"portable numerics set their own {', '.join(c.split('=')[0] for c in clash)}, but the "
+                           f"environment sets {', '.join(clash)}: unset them")
+    if executor == "inline" and mode != numerics.current():
+        raise DsbenchError(f"--executor inline runs the jobs in this process, whose numerics are "
+                           f"{numerics.current()}: start it with {numerics.ENV}={mode}")
+    return mode
+
+
 def cmd_run(args) -> int:
     from dsbench import sweep as sweeps
     from dsbench.executors import make_executor
     from dsbench.runner import make_jobs, run_jobs
 
     sweep = sweeps.build(args.learner, args.dataset, args.seed, args.param, args.grid, args.config,
-                         default_learners=lambda datasets: _learner_names(None, datasets), protocol=args.protocol)
+                         default_learners=lambda datasets: _learner_names(None, datasets), protocol=args.protocol,
+                         numerics=args.numerics)
     param_sets = sweep.param_sets()
+    mode = _numerics_of_run(sweep.numerics, args.executor)
     # refuses bad input, before any job
-    jobs = make_jobs(sweep.learners, sweep.datasets, sweep.seeds, param_sets, protocol=sweep.protocol)
+    jobs = make_jobs(sweep.learners, sweep.datasets, sweep.seeds, param_sets, protocol=sweep.protocol, numerics=mode)
     store = writable_store(args.results)
     n_sets = sum(len(v) for v in param_sets.values())
     folds = " × one fold per demo (protocol lodo)" if sweep.protocol == "lodo" else ""
+    folds += ", portable numerics" if mode == "portable" else ""
     print(f"dsbench run: {len(jobs)} jobs ({', '.join(sweep.learners)}: {n_sets} parameter sets × "
           f"{len(set(j.dataset for j in jobs))} datasets × {len(sweep.seeds)} seeds{folds}) → {store.root}", file=sys.stderr)
     executor = make_executor(args.executor, workers=args.jobs, address=args.address, cpus_per_job=args.cpus_per_job,
@@ -191,6 +209,18 @@ def cmd_run(args) -> int:
     else:
         print(summary.line())
     return 1 if summary.all_failed else 0
+
+
+def _numerics_line(rows) -> list[str]:
+    """The header's line on the rows' numerics (dsbench/numerics.py), when any ran other than native (the default)."""
+    modes = rows["numerics"].fillna("native") if "numerics" in rows else None
+    if modes is None or (modes == "native").all():
+        return []
+    counts = modes.value_counts()
+    if len(counts) == 1:
+        return [f"Numerics: {counts.index[0]} (the same code paths on every x86-64 CPU with AVX2 and FMA)."]
+    return ["Numerics: " + ", ".join(f"{m} {n} jobs" for m, n in sorted(counts.items()))
+            + " (rows of different numerics differ in their last digits)."]
 
 
 def cmd_leaderboard(args) -> int:
@@ -206,7 +236,7 @@ def cmd_leaderboard(args) -> int:
     header = [f"Made by `{command}` from {len(shown)} jobs; {provenance.now()}; protocol {df['protocol'].iloc[0]}.",
               f"Datasets: {', '.join(sorted(shown['dataset'].map(short_dataset_name).unique()))}.",
               f"Machines: {'; '.join(sorted(shown['machine'].unique()))}. Revisions: {', '.join(sorted(shown['git'].unique()))}.",
-              *notes]
+              *_numerics_line(shown), *notes]
     kwargs = {"metrics": metrics} if metrics else {}
     if args.format == "html":  # the report's tables (sortable, styled), without its pictures
         from dsbench.report.page import tables_page
@@ -280,10 +310,16 @@ def cmd_bench(args) -> int:
 
     learners = _learner_names(args.learner, [args.dataset])
     params = parse_fixed(args.param, learners)
+    from dsbench import numerics
+
+    if numerics.PROBLEM:  # DSBENCH_NUMERICS=portable asked for and not taken: say what is timed instead
+        print(f"dsbench bench: {numerics.PROBLEM}; timing native numerics", file=sys.stderr)
     report = bench(learners, args.dataset, params, calls=args.calls, sim=args.sim)
     if args.json:
         print(dump_json(report))
     else:
+        if report["numerics"] != "native":
+            print(f"{report['numerics']} numerics (dsbench/numerics.py)")
         for r in report["learners"]:
             print(f"{r['learner']:12s} fit {r['fit_s']:.2f} s   single-state predict median {r['infer_us']:.1f} us   "
                   f"batch {r['throughput']:.3g} states/s")
@@ -382,6 +418,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--protocol", choices=["v2", "lodo"], default=None,
                    help="v2 (default): fit on every demo and score each; lodo: leave one demo out, one job per demo "
                         "fitted on the others and scored on it (docs/protocol.md); overrides the run file's")
+    p.add_argument("--numerics", choices=["native", "portable"], default=None,
+                   help="native: the numeric libraries take this CPU's fastest code paths; portable: the same paths "
+                        "on every x86-64 CPU with AVX2 and FMA, so rows agree across machines to the bit (slower "
+                        "fits; dsbench/numerics.py); overrides the run file's (default: $DSBENCH_NUMERICS or native)")
     p.add_argument("--retry-failed", action="store_true", help="rerun jobs whose stored row failed")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout instead of its line")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress (bar on a terminal, a line every 30 s otherwise)")

@@ -94,9 +94,10 @@ def demos_fingerprint(demos) -> str:
 
 
 #: paths of generated outputs (git pathspecs), left out of the dirty check of ``git_revision``: the tables, the
-#: gallery, and the speed record that ``make bench`` appends to (a run started after a bench was marked dirty by it)
+#: gallery, and the records that ``make bench`` and ``make reproducibility`` append to (a run started after a bench was
+#: marked dirty by it)
 GENERATED = (":(exclude)leaderboards/*.md", ":(exclude)leaderboards/*.csv", ":(exclude)docs/gallery",
-             ":(exclude)benchmarks/speed.jsonl")
+             ":(exclude)benchmarks/speed.jsonl", ":(exclude)benchmarks/reproducibility.jsonl")
 
 
 @functools.lru_cache(maxsize=None)

@@ -35,6 +35,7 @@ class Job:
     code: dict = field(default_factory=dict)  # source hash of each package the result depends on
     protocol: str = PROTOCOL  # the version rows record: v2, or lodo-v1 (leave one demo out)
     fold: int | None = None  # protocol lodo: the index of the demo held out (None: every demo is scored)
+    numerics: str = "native"  # the code paths its libraries take (dsbench/numerics.py)
 
     @property
     def key(self) -> str:
@@ -45,12 +46,15 @@ class Job:
         }
         if self.fold is not None:  # only lodo jobs have one: a v2 job's key is what it always was
             ident["fold"] = self.fold
+        if self.numerics != "native":  # other code paths give other bits: another result (a native key as before)
+            ident["numerics"] = self.numerics
         return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:24]
 
     def label(self) -> str:
         extra = ",".join(f"{k}={v}" for k, v in sorted(self.params.items()))
         fold = f" fold {self.fold}" if self.fold is not None else ""
-        return f"{self.learner}{'[' + extra + ']' if extra else ''} on {self.dataset} seed {self.seed}{fold}"
+        numerics = f" ({self.numerics} numerics)" if self.numerics != "native" else ""
+        return f"{self.learner}{'[' + extra + ']' if extra else ''} on {self.dataset} seed {self.seed}{fold}{numerics}"
 
 
 # -- job list ------------------------------------------------------------------------------------
@@ -163,13 +167,18 @@ def protocol_version(name: str) -> str:
 
 
 def make_jobs(learners: list[str], datasets: list[str], seeds: list[int],
-              params: dict[str, dict | list[dict]] | None = None, protocol: str = "v2") -> list[Job]:
-    """The job list; ``params[learner]`` is one set of overrides or a list of them (a grid).
+              params: dict[str, dict | list[dict]] | None = None, protocol: str = "v2",
+              numerics: str = "native") -> list[Job]:
+    """The job list; ``params[learner]`` is one set of overrides or a list of them (a grid); ``numerics`` the
+    code paths the jobs' libraries take (:mod:`dsbench.numerics`), one for the whole run.
 
     Under protocol ``lodo`` each (learner, parameters, dataset, seed) is one job per demo of the
     dataset (its fold: that demo is held out), so folds run in parallel and are cached one by one."""
+    from dsbench import numerics as numeric_paths
+
     params = params or {}
     version = protocol_version(protocol)
+    numeric_paths.environment(numerics)  # an unknown mode, or portable on a CPU without AVX2 and FMA, stops here
     for name in learners:
         registry.learners().entry(name)
     unknown = sorted(set(params) - set(learners))
@@ -204,7 +213,7 @@ def make_jobs(learners: list[str], datasets: list[str], seeds: list[int],
                 for seed in seeds:
                     for fold in folds[dataset]:
                         jobs.append(Job(learner, dataset, int(seed), dict(one), versions, hashes[dataset], code,
-                                        version, fold))
+                                        version, fold, numerics))
     return jobs
 
 
@@ -241,10 +250,14 @@ class RunSummary:
 
 
 def _row(job: Job, result: dict, duration: float, store: ResultsStore) -> dict:
+    ran = result.get("numerics", job.numerics)
+    if result["status"] == "ok" and ran != job.numerics:  # a worker started without the job's switches
+        result = {"status": "failed", "error": f"the job asked for {job.numerics} numerics, its worker ran {ran}"}
     row = {
         "key": job.key, "learner": job.learner, "params": json.dumps(job.params, sort_keys=True),
         "dataset": job.dataset, "seed": job.seed, "status": result["status"], "error": result.get("error", ""),
         "duration_s": duration, "protocol": job.protocol, "fold": -1 if job.fold is None else job.fold,
+        "numerics": job.numerics,
         "versions": json.dumps(job.versions, sort_keys=True),
         "code": json.dumps(job.code, sort_keys=True), "data_hash": job.data_hash,
         "git": provenance.git_revision(), "machine": result.get("machine") or provenance.machine(),

@@ -5,6 +5,7 @@ A run file (TOML) names what ``dsbench run`` expands into jobs::
     datasets = ["lasa/heldout"]
     seeds = [0, 1, 2]               # default when neither the file nor -s names any: DEFAULT_SEEDS
     protocol = "lodo"               # optional: v2 (default) or lodo (leave one demo out)
+    numerics = "portable"           # optional: native (default) or portable (dsbench/numerics.py)
 
     [learners.il2s]                 # fixed overrides: one value each
     epochs = 400
@@ -14,7 +15,7 @@ A run file (TOML) names what ``dsbench run`` expands into jobs::
     [learners.seds]                 # a learner with its defaults
 
 Command-line flags add to it: ``-l``, ``-d``, ``-s``, ``-p LEARNER.NAME=VALUE`` (fixed) and
-``-g LEARNER.NAME=V1,V2`` (an axis; each value JSON); ``--protocol`` overrides the file's.
+``-g LEARNER.NAME=V1,V2`` (an axis; each value JSON); ``--protocol`` and ``--numerics`` override the file's.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ class Sweep:
     fixed: dict[str, dict] = field(default_factory=dict)
     grid: dict[str, dict[str, list]] = field(default_factory=dict)
     protocol: str = DEFAULT_PROTOCOL
+    numerics: str | None = None  # None: what DSBENCH_NUMERICS asks for (native when unset)
 
     def param_sets(self) -> dict[str, list[dict]]:
         """Every learner's list of parameter sets: fixed overrides × the product of its axes."""
@@ -103,7 +105,7 @@ def load_run_file(path) -> Sweep:
         raise DsbenchError(f"run file {path}: cannot read it ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         raise DsbenchError(f"run file {path}: not valid TOML ({exc})") from None
-    known = {"learners", "datasets", "seeds", "protocol"}
+    known = {"learners", "datasets", "seeds", "protocol", "numerics"}
     extra = sorted(set(data) - known)
     if extra:
         raise DsbenchError(f"run file {path}: unknown key {extra[0]!r} (expected {', '.join(sorted(known))})")
@@ -133,16 +135,24 @@ def load_run_file(path) -> Sweep:
     if protocol not in PROTOCOLS:
         raise DsbenchError(f"run file {path}: unknown protocol {protocol!r} (use {' or '.join(PROTOCOLS)})")
     sweep.protocol = protocol
+    if "numerics" in data:
+        from dsbench.numerics import MODES
+
+        if data["numerics"] not in MODES:
+            raise DsbenchError(f"run file {path}: unknown numerics {data['numerics']!r} (use {' or '.join(MODES)})")
+        sweep.numerics = data["numerics"]
     return sweep
 
 
 def build(args_learners, args_datasets, args_seeds, args_params, args_grid, run_file=None, default_learners=(),
-          protocol: str | None = None) -> Sweep:
+          protocol: str | None = None, numerics: str | None = None) -> Sweep:
     """Merge a run file and command-line flags (flags add learners, datasets and seeds, and override values;
-    ``protocol``, the ``--protocol`` flag, overrides the file's)."""
+    ``protocol`` and ``numerics``, the ``--protocol`` and ``--numerics`` flags, override the file's)."""
     sweep = load_run_file(run_file) if run_file else Sweep()
     if protocol is not None:
         sweep.protocol = protocol
+    if numerics is not None:
+        sweep.numerics = numerics
     for name in args_learners or []:
         if name not in sweep.learners:
             sweep.learners.append(name)

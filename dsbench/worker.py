@@ -10,7 +10,7 @@ import time
 import traceback
 from pathlib import Path
 
-from dsbench import registry
+from dsbench import numerics, registry
 from dsbench.runner import load_dataset
 
 
@@ -49,7 +49,7 @@ def execute(job: dict) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             path = learner.save(Path(tmp) / "model.npz")
             model = path.read_bytes()
-        return {"status": "ok", "metrics": metrics, "fit_s": fit_s, "model_bytes": model,
+        return {"status": "ok", "metrics": metrics, "fit_s": fit_s, "model_bytes": model, "numerics": numerics.current(),
                 "params_full": learner.get_params(), "units": list(demos.units), "n_demos": len(demos),
                 "details": details}
     except Exception as exc:  # the driver turns this into a failed row

@@ -131,7 +131,7 @@ def test_rewritten_tables_and_figures_do_not_make_the_revision_dirty(tmp_path):
     for folder in ("leaderboards", "docs/gallery", "benchmarks"):
         (repo / folder).mkdir(parents=True)
     files = ["leaderboards/lasa.md", "leaderboards/lasa.csv", "leaderboards/run.toml", "docs/gallery/fig4.png",
-             "benchmarks/speed.jsonl", "benchmarks/speed.py"]
+             "benchmarks/speed.jsonl", "benchmarks/reproducibility.jsonl", "benchmarks/speed.py"]
     for name in files:
         (repo / name).write_text("v1\n")
     git = ["git", "-C", str(repo), "-c", "user.email=t@t", "-c", "user.name=t"]
@@ -144,7 +144,8 @@ def test_rewritten_tables_and_figures_do_not_make_the_revision_dirty(tmp_path):
         return subprocess.run(["python3", "-c", code], cwd=repo / "dsbench", capture_output=True, text=True,
                               check=True).stdout.strip()
 
-    for name in ("leaderboards/lasa.md", "leaderboards/lasa.csv", "docs/gallery/fig4.png", "benchmarks/speed.jsonl"):
+    for name in ("leaderboards/lasa.md", "leaderboards/lasa.csv", "docs/gallery/fig4.png", "benchmarks/speed.jsonl",
+                 "benchmarks/reproducibility.jsonl"):
         (repo / name).write_text("v2\n")
     assert not revision().endswith("-dirty")
     (repo / "benchmarks/speed.py").write_text("v2\n")  # the bench script is code

@@ -1,18 +1,11 @@
 """benchmarks/speed.py: the ratios compare learners of one run, and a target is met only if every run meets it."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
 
 @pytest.fixture(scope="module")
-def speed():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "speed.py"
-    spec = importlib.util.spec_from_file_location("speed", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def speed(benchmark_script):
+    return benchmark_script("speed")
 
 
 def report(linear_us, il2s_fit, il2s_us, clf_us=5.0, neum_us=5.0):

@@ -22,7 +22,8 @@ class InlineExecutor:
     def submit(self, job, timeout: float) -> None:
         warm_up_learner(job.learner)
         t0 = time.monotonic()
-        self._done.append((job, execute(asdict(job)), time.monotonic() - t0))
+        result = execute(asdict(job))  # reports this process's numerics: the driver fails a job of another mode
+        self._done.append((job, result, time.monotonic() - t0))
 
     def wait(self, seconds: float):
         done, self._done = self._done, []

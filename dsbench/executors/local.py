@@ -9,6 +9,7 @@ import threading
 import time
 from dataclasses import asdict
 
+from dsbench import numerics
 from dsbench.errors import DsbenchError
 from dsbench.executors.warm import warm_up_learner
 from dsbench.worker import execute, warm_up
@@ -46,12 +47,18 @@ def _exit_with_parent(every: float = 1.0) -> None:
 
 
 class _Worker:
-    def __init__(self, ctx, threads: int):
+    def __init__(self, ctx, threads: int, mode: str = "native"):
         self.conn, child = ctx.Pipe()
-        saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-        for k, v in saved.items():  # share the cores between workers unless the user chose
-            if v is None:
-                os.environ[k] = str(threads)
+        # a spawned process starts with the driver's environment as it is at start(): set what the worker needs
+        # there for that moment, and put the driver's back after
+        setting, unsetting = numerics.worker_environment(mode)
+        for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # share the cores between workers unless the user chose
+            if k not in os.environ:
+                setting[k] = str(threads)
+        saved = {k: os.environ.get(k) for k in [*setting, *unsetting]}
+        os.environ.update(setting)
+        for k in unsetting:
+            os.environ.pop(k, None)
         try:
             self.proc = ctx.Process(target=_serve, args=(child,), daemon=True)
             self.proc.start()
@@ -59,6 +66,8 @@ class _Worker:
             for k, v in saved.items():
                 if v is None:
                     os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
         child.close()
         self.job = None
         self.started = 0.0
@@ -102,18 +111,22 @@ class LocalExecutor:
         self._threads = max(1, (os.cpu_count() or 1) // self.capacity)
         self._pool: list[_Worker] = []
         self._queue: list = []
+        self._numerics: str | None = None  # the mode of its workers, the first job's (one per run: make_jobs)
 
     def busy(self) -> int:
         return sum(w.job is not None for w in self._pool) + len(self._queue)
 
     def submit(self, job, timeout: float) -> None:
+        self._numerics = self._numerics or job.numerics
+        if job.numerics != self._numerics:
+            raise ValueError(f"this executor's workers run {self._numerics} numerics, not {job.numerics}")
         self._queue.append((job, timeout))
 
     def _dispatch(self) -> None:
         for worker in self._pool:
             if worker.job is None and self._queue:
                 worker.submit(*self._queue.pop(0))
-        fresh = [_Worker(self._ctx, self._threads) for _ in range(min(len(self._queue), self.capacity - len(self._pool)))]
+        fresh = [_Worker(self._ctx, self._threads, self._numerics or "native") for _ in range(min(len(self._queue), self.capacity - len(self._pool)))]
         for worker in fresh:  # started together, so they warm up in parallel
             self._pool.append(worker)
         for worker in fresh:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict
 
-from dsbench import provenance
+from dsbench import numerics, provenance
 from dsbench.errors import DsbenchError
 from dsbench.executors.warm import warm_up_learner
 from dsbench.worker import execute, warm_up
@@ -54,7 +54,10 @@ class RayExecutor:
         return len(self._running)
 
     def submit(self, job, timeout: float) -> None:
-        ref = self._task.remote(asdict(job))
+        # a task of portable numerics runs in a worker Ray starts with the pins in its environment
+        pinned = {"runtime_env": {"env_vars": numerics.environment(job.numerics)}} if job.numerics != "native" else None
+        task = self._task.options(**pinned) if pinned else self._task
+        ref = task.remote(asdict(job))
         self._running[ref] = (job, time.monotonic(), timeout)
 
     def wait(self, seconds: float):

@@ -1,0 +1,123 @@
+"""Portable numerics (dsbench/numerics.py): a run can pin every numeric library to code paths that all x86-64 CPUs
+with AVX2 and FMA share; the pins reach the workers and the libraries, the rows say which numerics made them, and
+rows of the two modes never stand in for each other."""
+
+import subprocess
+import sys
+
+import pytest
+
+from dsbench import numerics
+from dsbench.errors import DsbenchError
+from dsbench.results import ResultsStore
+from dsbench.runner import make_jobs, run_jobs
+from dsbench.sweep import load_run_file
+
+needs_portable = pytest.mark.skipif(numerics.supported() is not None, reason=str(numerics.supported()))
+
+FLAGS = "flags\t\t: fpu sse sse2 avx fma avx2 bmi2\n"
+
+
+def test_only_x86_64_cpus_with_avx2_and_fma_can_run_portable():
+    assert numerics.supported(FLAGS, "x86_64") is None
+    assert "lacks avx2, fma" in numerics.supported("flags\t: fpu sse sse2 avx\n", "x86_64")
+    assert "x86-64" in numerics.supported(FLAGS, "aarch64")
+
+
+def _probe(env: dict, before: str = "") -> dict:
+    """What a fresh interpreter's libraries chose, after ``before`` and then ``import dsbench``."""
+    code = f"""{before}
+import json, os, sys
+import dsbench
+from dsbench import numerics
+import numba, torch
+from threadpoolctl import threadpool_info
+from torch._inductor import config, cpu_vec_isa
+torch.set_num_threads(1)
+torch.ones(8, 8) @ torch.ones(8, 8)  # MKL_VERBOSE prints the branch this product took
+print(json.dumps({{"mode": numerics.current(), "problem": numerics.PROBLEM, "aten": torch.backends.cpu.get_cpu_capability(),
+                  "inductor": str(cpu_vec_isa.pick_vec_isa()), "march": config.cpp.march, "numba": numba.config.CPU_NAME,
+                  "openblas": sorted({{i.get("architecture") for i in threadpool_info()
+                                      if i.get("internal_api") == "openblas"}})}}))
+"""
+    import json
+    import os
+
+    base = {k: v for k, v in os.environ.items() if k not in numerics.PINS and k != numerics.ENV}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         env={**base, "MKL_VERBOSE": "1", **env})
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    report["mkl"] = [w for w in out.stdout.split() if w.startswith("CNR:")]
+    return report
+
+
+@needs_portable
+def test_portable_pins_reach_every_library_when_dsbench_is_imported_first():
+    pinned = _probe({numerics.ENV: "portable"})
+    assert pinned["mode"] == "portable" and pinned["problem"] is None
+    assert pinned["aten"] == "AVX2" and pinned["inductor"] == "avx2" and pinned["march"] == "haswell"
+    assert pinned["numba"] == "haswell" and pinned["openblas"] in (["Haswell"], [])
+    assert pinned["mkl"] == ["CNR:COMPATIBLE"]
+    native = _probe({})
+    assert native["mode"] == "native" and native["march"] is None and native["mkl"] == ["CNR:OFF"]
+
+
+@needs_portable
+def test_asked_for_too_late_a_process_stays_native_and_says_why():
+    late = _probe({numerics.ENV: "portable"}, before="import numpy")
+    assert late["mode"] == "native" and "came after numpy had loaded" in late["problem"]
+    assert late["mkl"] == ["CNR:OFF"]
+
+
+def test_a_run_file_names_its_numerics(tmp_path):
+    good = tmp_path / "good.toml"
+    good.write_text('datasets = ["lasa/Line"]\nnumerics = "portable"\n[learners.linear]\n')
+    assert load_run_file(good).numerics == "portable"
+    bad = tmp_path / "bad.toml"
+    bad.write_text('datasets = ["lasa/Line"]\nnumerics = "fast"\n[learners.linear]\n')
+    with pytest.raises(DsbenchError, match=r"bad.toml: unknown numerics 'fast' \(use native or portable\)"):
+        load_run_file(bad)
+
+
+@needs_portable
+def test_rows_of_each_numerics_are_their_own_and_the_table_says_which(cli, tmp_path, toy_dataset):
+    results = tmp_path / "res"
+    run = ("run", "-l", "linear", "-d", toy_dataset, "-s", "0", "--results", results, "-q")
+    portable = cli(*run, "--numerics", "portable")
+    assert "1 ok, 0 failed, 0 already done" in portable.stdout, portable.stderr
+    # the native job is another job (its key differs), not the portable row served again
+    native = cli(*run)
+    assert "1 ok, 0 failed, 0 already done" in native.stdout, native.stderr
+    assert "0 ok, 0 failed, 1 already done" in cli(*run, env={numerics.ENV: "portable"}).stdout
+    rows = ResultsStore(results).load()
+    assert sorted(rows["numerics"]) == ["native", "portable"] and rows["key"].nunique() == 2
+    board = cli("leaderboard", "--results", results, "-m", "dtw")
+    assert board.returncode == 0, board.stderr
+    assert "Numerics:" not in board.stdout  # the later row (native) supersedes the portable one: a native table
+    only = tmp_path / "portable-only"
+    cli(*run[:-3], "--results", only, "-q", "--numerics", "portable")
+    assert "Numerics: portable (the same code paths" in cli("leaderboard", "--results", only).stdout
+
+
+def test_a_job_whose_worker_ran_other_numerics_fails_with_the_reason(tmp_path, toy_dataset):
+    import dataclasses
+
+    from dsbench.executors.inline import InlineExecutor
+
+    # as if its worker had started without the switches: this process is native
+    jobs = [dataclasses.replace(job, numerics="portable") for job in make_jobs(["linear"], [str(toy_dataset)], [0])]
+    summary = run_jobs(jobs, ResultsStore(tmp_path / "res"), executor=InlineExecutor(), progress=False)
+    assert summary.failed == 1
+    row = ResultsStore(tmp_path / "res").load().iloc[0]
+    assert row["status"] == "failed" and row["error"] == "the job asked for portable numerics, its worker ran native"
+
+
+def test_refused_runs_say_why_in_one_line(cli, tmp_path, toy_dataset):
+    run = ("run", "-l", "linear", "-d", toy_dataset, "-s", "0", "--results", tmp_path / "res", "-q")
+    inline = cli(*run, "--numerics", "portable", "--executor", "inline")
+    assert inline.returncode == 2 and "Traceback" not in inline.stderr
+    assert "--executor inline runs the jobs in this process, whose numerics are native" in inline.stderr
+    clash = cli(*run, "--numerics", "portable", env={"MKL_CBWR": "AUTO"})
+    assert clash.returncode == 2 and "environment sets MKL_CBWR=AUTO: unset them" in clash.stderr
+    assert not (tmp_path / "res").exists() or not list((tmp_path / "res").rglob("*.parquet"))
