@@ -3,16 +3,19 @@ with AVX2 and FMA (``portable``).
 
 The same code on the same data gives bit-identical rows on one machine, but torch's inductor (the vector width of
 the C++ it generates: 8 floats with AVX2, 16 with AVX-512), ATen's vectorised kernels, MKL (torch's BLAS, which
-picks its kernels by processor), OpenBLAS (numpy's and scipy's) and numba (LLVM's target) choose their code by
-the CPU they load on, and a reduction summed in another order rounds differently. A trained network amplifies the
-last bit: a 2-core AVX2 VM and a 2-core AVX-512 VM of the same make gave other IL2S fits on all 30 LASA shapes.
+picks its kernels by processor), OpenBLAS (numpy's and scipy's), numpy's own vectorised loops and numba (LLVM's
+target) choose their code by the CPU they load on, and a reduction summed in another order rounds differently. A
+trained network amplifies the last bit: a 2-core AVX2 VM and a 2-core AVX-512 VM of the same make gave other IL2S
+fits on all 30 LASA shapes.
 ``portable`` pins each library to a code path that every such CPU runs alike, through the switches the libraries
 document, read once when each loads: so it is chosen for fresh processes (the workers of ``dsbench run``), or
 before Python starts (``DSBENCH_NUMERICS=portable``, applied when dsbench is first imported).
 
-The price is MKL's conditional-numerical-reproducibility branch (``MKL_CBWR=COMPATIBLE``), slower than its
-processor-specific kernels: an IL2S fit on lasa/GShape took 24.2 s against 17 on the 2-core AVX2 VM. The other
-switches select what an AVX2 machine runs anyway (there they change no bit).
+Checked (``make reproducibility``, benchmarks/reproducibility.jsonl): one job of each learner gave the same bits on
+a 2-core AVX2 VM (AMD EPYC family 25) and a 2-core AVX-512 one (family 26), which natively differ in all but
+``linear``. The price is MKL's conditional-numerical-reproducibility branch (``MKL_CBWR=COMPATIBLE``), slower than
+its processor-specific kernels: an IL2S fit on lasa/GShape took 24.2 s against 17 on the AVX2 VM. The other
+switches select what an AVX2 machine runs anyway.
 """
 
 from __future__ import annotations
@@ -27,15 +30,35 @@ from dsbench.errors import DsbenchError
 MODES = ("native", "portable")
 ENV = "DSBENCH_NUMERICS"
 
+
+
+def _numpy_avx512() -> str:
+    """numpy's names for its AVX-512 dispatch targets (numpy 2.4 grouped them by x86-64 level), read without
+    importing numpy: the switch works only if set before numpy loads."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        release = tuple(int(p) for p in version("numpy").split(".")[:2])
+    except (PackageNotFoundError, ValueError):
+        release = (2, 4)
+    if release >= (2, 4):
+        return "X86_V4 AVX512_ICL AVX512_SPR"
+    return "AVX512F AVX512CD AVX512_KNL AVX512_KNM AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR"
+
+
 #: the switches of ``portable``, each its library's own: ATen's kernels and inductor's vector width
 #: (inductor follows ATEN_CPU_CAPABILITY), the flags inductor compiles with (-march=native otherwise), MKL's
-#: reproducible branch, OpenBLAS's kernels, numba's target
+#: reproducible branch, OpenBLAS's kernels, numba's target CPU and its features (numba adds the host's, AVX-512
+#: among them, to a named CPU unless told its features: "" takes the named CPU's own), numpy's own SIMD loops
+#: (exp, log, sums: their AVX-512 versions round otherwise)
 PINS = {
     "ATEN_CPU_CAPABILITY": "avx2",
     "TORCHINDUCTOR_CPP_MARCH": "haswell",
     "MKL_CBWR": "COMPATIBLE",
     "OPENBLAS_CORETYPE": "Haswell",
     "NUMBA_CPU_NAME": "haswell",
+    "NUMBA_CPU_FEATURES": "",
+    "NPY_DISABLE_CPU_FEATURES": _numpy_avx512(),
 }
 
 #: the libraries that read PINS when they load: once one of them is loaded, this process can no longer change

@@ -32,11 +32,14 @@ import dsbench
 from dsbench import numerics
 import numba, torch
 from threadpoolctl import threadpool_info
+from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
 from torch._inductor import config, cpu_vec_isa
 torch.set_num_threads(1)
 torch.ones(8, 8) @ torch.ones(8, 8)  # MKL_VERBOSE prints the branch this product took
 print(json.dumps({{"mode": numerics.current(), "problem": numerics.PROBLEM, "aten": torch.backends.cpu.get_cpu_capability(),
                   "inductor": str(cpu_vec_isa.pick_vec_isa()), "march": config.cpp.march, "numba": numba.config.CPU_NAME,
+                  "numba_features": numba.config.CPU_FEATURES,
+                  "numpy": [f for f in __cpu_dispatch__ if __cpu_features__.get(f)],
                   "openblas": sorted({{i.get("architecture") for i in threadpool_info()
                                       if i.get("internal_api") == "openblas"}})}}))
 """
@@ -57,10 +60,12 @@ def test_portable_pins_reach_every_library_when_dsbench_is_imported_first():
     pinned = _probe({numerics.ENV: "portable"})
     assert pinned["mode"] == "portable" and pinned["problem"] is None
     assert pinned["aten"] == "AVX2" and pinned["inductor"] == "avx2" and pinned["march"] == "haswell"
-    assert pinned["numba"] == "haswell" and pinned["openblas"] in (["Haswell"], [])
+    assert pinned["numba"] == "haswell" and pinned["numba_features"] == "" and pinned["openblas"] in (["Haswell"], [])
+    assert not [f for f in pinned["numpy"] if "512" in f or f == "X86_V4"], pinned["numpy"]  # no AVX-512 loops
     assert pinned["mkl"] == ["CNR:COMPATIBLE"]
     native = _probe({})
     assert native["mode"] == "native" and native["march"] is None and native["mkl"] == ["CNR:OFF"]
+    assert native["numba_features"] is None  # numba's default: the host's
 
 
 @needs_portable
