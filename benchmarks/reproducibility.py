@@ -58,17 +58,23 @@ def run_mode(mode: str) -> dict:
 
 
 def compare(record: dict, earlier: list[dict]) -> list[str]:
-    """Per job, the other machines whose record of the same mode and code agrees or differs."""
+    """Per job, the other machines whose record of the same mode and code agrees or differs; with none at this
+    code, those whose record at other code gave the same bits (a change elsewhere in the code need not touch them)."""
     lines = []
     for learner, job in record["jobs"].items():
-        same, other = set(), set()
+        same, other, elsewhere = set(), set(), set()
         for old in earlier:
             was = old["jobs"].get(learner)
-            if old["mode"] != record["mode"] or old["machine"] == record["machine"] or not was or was["code"] != job["code"]:
+            if old["mode"] != record["mode"] or old["machine"] == record["machine"] or not was:
+                continue
+            if was["code"] != job["code"]:
+                if was["fingerprint"] == job["fingerprint"]:
+                    elsewhere.add(f"{old['machine']} at {old.get('git', '?')}")
                 continue
             (same if was["fingerprint"] == job["fingerprint"] else other).add(old["machine"])
-        verdict = ("no other machine's record at this code" if not same and not other else
-                   "; ".join([*(f"same as {m}" for m in sorted(same)), *(f"DIFFERS from {m}" for m in sorted(other))]))
+        verdict = ("; ".join([*(f"same as {m}" for m in sorted(same)), *(f"DIFFERS from {m}" for m in sorted(other))])
+                   if same or other else "no other machine's record at this code" +
+                   "".join(f"; the same bits as {m} (other code)" for m in sorted(elsewhere)))
         lines.append(f"  {record['mode']:<9} {learner:<9} dtw {job['dtw']:10.6g}  {job['fingerprint']}  {verdict}")
     return lines
 

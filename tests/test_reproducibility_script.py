@@ -31,4 +31,6 @@ def test_records_compare_with_other_machines_of_the_same_numerics_and_code(repro
     (line,) = repro.compare(now, earlier)
     assert "same as avx512-vm; DIFFERS from intel-vm" in line and "old-vm" not in line
     (alone,) = repro.compare(now, earlier[2:])
-    assert "no other machine's record at this code" in alone
+    assert "no other machine's record at this code" in alone and "old-vm" not in alone
+    (moved,) = repro.compare(now, [{**record("old-vm", "portable", "aaa", code="c0"), "git": "r0"}])
+    assert moved.endswith("no other machine's record at this code; the same bits as old-vm at r0 (other code)")
