@@ -2,14 +2,16 @@
 
     python benchmarks/reproducibility.py               # native and portable, appended to reproducibility.jsonl
     python benchmarks/reproducibility.py --no-record
+    python benchmarks/reproducibility.py --modes portable -d lasa/six -s 0 1 2   # 90 jobs: a wider check
 
-Each mode runs `dsbench run` on lasa/GShape seed 0 for every learner (a fresh store in a temporary folder, two
-workers), and each job's fingerprint is a hash of its accuracy metrics' per-demo values (DTW, RMSE, Fréchet,
-SEA, velocity RMSE, final distance, convergence: every number a fit's bits decide, timings left out). Every
-mode's record (machine, revision, the code hashes of the rows' keys, fingerprints) is appended as one line to
-benchmarks/reproducibility.jsonl, and compared with the records of other machines at the same code: under
-``portable`` (dsbench/numerics.py) every fingerprint should agree on every x86-64 CPU with AVX2 and FMA, under
-``native`` the fits may differ on a CPU of other vector width (an AVX-512 one against an AVX2 one).
+Each mode runs `dsbench run` on lasa/GShape seed 0 (or the datasets and seeds named) for every learner (a fresh
+store in a temporary folder, two workers), and each job's fingerprint is a hash of its accuracy metrics' per-demo
+values (DTW, RMSE, Fréchet, SEA, velocity RMSE, final distance, convergence: every number a fit's bits decide,
+timings left out). Every mode's record per dataset and seed (machine, revision, the code hashes of the rows' keys,
+fingerprints) is appended as one line to benchmarks/reproducibility.jsonl, and compared with the records of other
+machines of the same dataset, seed and code: under ``portable`` (dsbench/numerics.py) every fingerprint should
+agree on every x86-64 CPU with AVX2 and FMA, under ``native`` the fits may differ on a CPU of other vector width
+(an AVX-512 one against an AVX2 one). With more than one dataset or seed it prints a count per learner.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import tempfile
 from pathlib import Path
 
 LEARNERS = ("linear", "il2s", "clf_gmr", "neum_gpr", "seds")
-DATASET, SEED = "lasa/GShape", 0
+DATASETS, SEEDS = ["lasa/GShape"], [0]
 ACCURACY = ("dtw", "rmse", "frechet", "sea", "vrmse", "final", "convergence")
 RECORD = Path(__file__).with_name("reproducibility.jsonl")
 
@@ -35,64 +37,96 @@ def fingerprint(values: dict) -> str:
     return hashlib.sha256(json.dumps(picked, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def run_mode(mode: str) -> dict:
-    """Run the jobs under ``mode`` in a fresh store; the record of what they gave."""
+def run_mode(mode: str, datasets=DATASETS, seeds=SEEDS) -> list[dict]:
+    """Run the jobs under ``mode`` in a fresh store; the record of what they gave, one per dataset and seed."""
     import pandas as pd
 
     from dsbench import provenance
     from dsbench.results import ResultsStore
 
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "dsbench.cli", "run", *(w for n in LEARNERS for w in ("-l", n)), "-d", DATASET,
-               "-s", str(SEED), "--results", tmp, "-j", "2", "-q", "--numerics", mode]
+        cmd = [sys.executable, "-m", "dsbench.cli", "run", *(w for n in LEARNERS for w in ("-l", n)),
+               *(w for d in datasets for w in ("-d", d)), *(w for s in seeds for w in ("-s", str(s))),
+               "--results", tmp, "-j", "2", "-q", "--numerics", mode]
         done = subprocess.run(cmd, capture_output=True, text=True)
         if done.returncode != 0:
             raise SystemExit(f"reproducibility.py: {' '.join(cmd[2:])} failed:\n{done.stderr}{done.stdout}")
         rows: pd.DataFrame = ResultsStore(tmp).load()
-    jobs = {}
-    for _, row in rows.sort_values("learner").iterrows():
-        jobs[row["learner"]] = {"fingerprint": fingerprint(json.loads(row["values"])), "dtw": float(row["dtw"]),
-                                "code": json.loads(row["code"])}
-    return {"mode": mode, "machine": rows["machine"].iloc[0], "git": rows["git"].iloc[0], "date": provenance.now(),
-            "dataset": DATASET, "seed": SEED, "jobs": jobs}
+    records, date = [], provenance.now()
+    for (dataset, seed), group in rows.sort_values(["dataset", "seed", "learner"]).groupby(["dataset", "seed"], sort=False):
+        jobs = {row["learner"]: {"fingerprint": fingerprint(json.loads(row["values"])), "dtw": float(row["dtw"]),
+                                 "code": json.loads(row["code"])} for _, row in group.iterrows()}
+        records.append({"mode": mode, "machine": group["machine"].iloc[0], "git": group["git"].iloc[0], "date": date,
+                        "dataset": dataset, "seed": int(seed), "jobs": jobs})
+    return records
 
 
-def compare(record: dict, earlier: list[dict]) -> list[str]:
-    """Per job, the other machines whose record of the same mode and code agrees or differs; with none at this
-    code, those whose record at other code gave the same bits (a change elsewhere in the code need not touch them)."""
-    lines = []
+def verdicts(record: dict, earlier: list[dict]) -> dict[str, tuple[set, set, set]]:
+    """Per job: the other machines whose record of the same mode, dataset, seed and code agrees and those whose
+    differs, and, with neither, those whose record at other code gave the same bits."""
+    out = {}
     for learner, job in record["jobs"].items():
         same, other, elsewhere = set(), set(), set()
         for old in earlier:
             was = old["jobs"].get(learner)
-            if old["mode"] != record["mode"] or old["machine"] == record["machine"] or not was:
+            if (old["mode"] != record["mode"] or old["machine"] == record["machine"] or not was
+                    or (old.get("dataset"), old.get("seed")) != (record["dataset"], record["seed"])):
                 continue
             if was["code"] != job["code"]:
                 if was["fingerprint"] == job["fingerprint"]:
                     elsewhere.add(f"{old['machine']} at {old.get('git', '?')}")
                 continue
             (same if was["fingerprint"] == job["fingerprint"] else other).add(old["machine"])
+        out[learner] = (same, other, set() if same or other else elsewhere)
+    return out
+
+
+def compare(record: dict, earlier: list[dict]) -> list[str]:
+    """One line per job: what the other machines' records say (``verdicts``)."""
+    lines = []
+    for learner, (same, other, elsewhere) in verdicts(record, earlier).items():
         verdict = ("; ".join([*(f"same as {m}" for m in sorted(same)), *(f"DIFFERS from {m}" for m in sorted(other))])
                    if same or other else "no other machine's record at this code" +
                    "".join(f"; the same bits as {m} (other code)" for m in sorted(elsewhere)))
+        job = record["jobs"][learner]
         lines.append(f"  {record['mode']:<9} {learner:<9} dtw {job['dtw']:10.6g}  {job['fingerprint']}  {verdict}")
     return lines
+
+
+def tally(records: list[dict], earlier: list[dict]) -> list[str]:
+    """One line per learner over many records: how many of its jobs agree with, differ from or have no record
+    of another machine (at this code; at other code in brackets)."""
+    counts: dict[str, list[int]] = {}
+    for record in records:
+        for learner, (same, other, elsewhere) in verdicts(record, earlier).items():
+            c = counts.setdefault(learner, [0, 0, 0, 0, 0])
+            c[0] += 1
+            c[1 if other else 2 if same else 3] += 1
+            c[4] += bool(elsewhere)
+    return [f"  {records[0]['mode']:<9} {learner:<9} {n} jobs: {differ} DIFFER, {same} the same as another machine's, "
+            f"{alone} without another machine's record at this code ({moved} of them the same bits at other code)"
+            for learner, (n, differ, same, alone, moved) in sorted(counts.items())]
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--modes", nargs="+", default=["native", "portable"], choices=["native", "portable"])
+    ap.add_argument("-d", "--datasets", nargs="+", default=DATASETS, help="datasets or splits (default lasa/GShape)")
+    ap.add_argument("-s", "--seeds", nargs="+", type=int, default=SEEDS, help="seeds (default 0)")
     ap.add_argument("--no-record", action="store_true", help="print only; append nothing to reproducibility.jsonl")
     args = ap.parse_args(argv)
     earlier = [json.loads(line) for line in RECORD.read_text().splitlines() if line.strip()] if RECORD.exists() else []
     os.environ.pop("DSBENCH_NUMERICS", None)  # each mode is named on its run's command line
     for mode in args.modes:
-        record = run_mode(mode)
-        print(f"{DATASET} seed {SEED}, {mode} numerics; machine {record['machine']}; revision {record['git']}")
-        print("\n".join(compare(record, earlier)))
+        records = run_mode(mode, args.datasets, args.seeds)
+        head = records[0]
+        where = (f"{head['dataset']} seed {head['seed']}" if len(records) == 1 else
+                 f"{len(records)} datasets x seeds ({' '.join(args.datasets)}; seeds {' '.join(map(str, args.seeds))})")
+        print(f"{where}, {mode} numerics; machine {head['machine']}; revision {head['git']}")
+        print("\n".join(compare(head, earlier) if len(records) == 1 else tally(records, earlier)))
         if not args.no_record:
             with RECORD.open("a") as f:
-                f.write(json.dumps(record, sort_keys=True) + "\n")
+                f.writelines(json.dumps(record, sort_keys=True) + "\n" for record in records)
     return 0
 
 
