@@ -43,6 +43,9 @@ def fit_and_evaluate(learner_name: str, params: dict, dataset: str, seed: int, e
 def execute(job: dict) -> dict:
     """Run one job (a Job as a dict); never raises. The model comes back as bytes so that a
     worker on another machine needs no shared disk."""
+    why = _cannot_run_portable()
+    if why:  # a cluster node without AVX2 and FMA: its pinned kernels would die of an illegal instruction
+        return {"status": "failed", "error": f"portable numerics on this worker's machine: {why}"}
     try:
         learner, demos, fit_s, metrics, details = fit_and_evaluate(job["learner"], job["params"], job["dataset"], job["seed"],
                                                                    fold=job.get("fold"))
@@ -56,8 +59,15 @@ def execute(job: dict) -> dict:
         return {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
 
 
+def _cannot_run_portable() -> str | None:
+    """Why this process, started with the pins of portable numerics, cannot run them (None: it can, or is native)."""
+    return numerics.supported() if numerics.current() == "portable" else None
+
+
 def warm_up() -> None:
     """Pay imports and numba compilation (tslearn's DTW) before a worker's first job is timed."""
+    if _cannot_run_portable():
+        return  # compiling for the pinned CPU would give code this one cannot run; execute() says why
     import numpy as np
 
     from dsbench import metrics

@@ -2,6 +2,7 @@
 with AVX2 and FMA share; the pins reach the workers and the libraries, the rows say which numerics made them, and
 rows of the two modes never stand in for each other."""
 
+import dataclasses
 import subprocess
 import sys
 
@@ -106,8 +107,6 @@ def test_rows_of_each_numerics_are_their_own_and_the_table_says_which(cli, tmp_p
 
 
 def test_a_job_whose_worker_ran_other_numerics_fails_with_the_reason(tmp_path, toy_dataset):
-    import dataclasses
-
     from dsbench.executors.inline import InlineExecutor
 
     # as if its worker had started without the switches: this process is native
@@ -126,3 +125,21 @@ def test_refused_runs_say_why_in_one_line(cli, tmp_path, toy_dataset):
     clash = cli(*run, "--numerics", "portable", env={"MKL_CBWR": "AUTO"})
     assert clash.returncode == 2 and "environment sets MKL_CBWR=AUTO: unset them" in clash.stderr
     assert not (tmp_path / "res").exists() or not list((tmp_path / "res").rglob("*.parquet"))
+
+
+def test_a_pinned_worker_on_a_cpu_without_avx2_refuses_its_jobs_before_compiling(monkeypatch, toy_dataset):
+    from dsbench import worker
+
+    for name, value in numerics.PINS.items():  # a worker a cluster started with the pins, on an older CPU
+        monkeypatch.setenv(name, value)
+    monkeypatch.setattr(numerics, "supported", lambda: "portable numerics need a CPU with AVX2 and FMA (this one lacks avx2)")
+    compiled = []
+    monkeypatch.setattr("dsbench.metrics.dtw", lambda *a: compiled.append(a))
+    worker.warm_up()
+    assert compiled == []
+    job = dataclasses.asdict(make_jobs(["linear"], [str(toy_dataset)], [0], numerics="native")[0])
+    result = worker.execute(job)
+    assert result == {"status": "failed", "error": "portable numerics on this worker's machine: portable numerics need "
+                                                   "a CPU with AVX2 and FMA (this one lacks avx2)"}
+    monkeypatch.setattr(numerics, "supported", lambda: None)
+    assert worker.execute(job)["status"] == "ok"
