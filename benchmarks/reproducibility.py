@@ -3,6 +3,8 @@
     python benchmarks/reproducibility.py               # native and portable, appended to reproducibility.jsonl
     python benchmarks/reproducibility.py --no-record
     python benchmarks/reproducibility.py --modes portable -d lasa/six -s 0 1 2   # 90 jobs: a wider check
+    python benchmarks/reproducibility.py --modes portable -d lasa/heldout -s 0 1 2 --results results/portable
+                                                     # the store kept, for `dsbench leaderboard --results ...`
 
 Each mode runs `dsbench run` on lasa/GShape seed 0 (or the datasets and seeds named) for every learner (a fresh
 store in a temporary folder, two workers), and each job's fingerprint is a hash of its accuracy metrics' per-demo
@@ -37,14 +39,17 @@ def fingerprint(values: dict) -> str:
     return hashlib.sha256(json.dumps(picked, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def run_mode(mode: str, datasets=DATASETS, seeds=SEEDS) -> list[dict]:
-    """Run the jobs under ``mode`` in a fresh store; the record of what they gave, one per dataset and seed."""
+def run_mode(mode: str, datasets=DATASETS, seeds=SEEDS, keep: str | None = None) -> list[dict]:
+    """Run the jobs under ``mode`` in a fresh store (or in ``keep``, kept for a leaderboard); the record of what
+    they gave, one per dataset and seed."""
+    import contextlib
+
     import pandas as pd
 
     from dsbench import provenance
     from dsbench.results import ResultsStore
 
-    with tempfile.TemporaryDirectory() as tmp:
+    with (contextlib.nullcontext(keep) if keep else tempfile.TemporaryDirectory()) as tmp:
         cmd = [sys.executable, "-m", "dsbench.cli", "run", *(w for n in LEARNERS for w in ("-l", n)),
                *(w for d in datasets for w in ("-d", d)), *(w for s in seeds for w in ("-s", str(s))),
                "--results", tmp, "-j", "2", "-q", "--numerics", mode]
@@ -52,6 +57,9 @@ def run_mode(mode: str, datasets=DATASETS, seeds=SEEDS) -> list[dict]:
         if done.returncode != 0:
             raise SystemExit(f"reproducibility.py: {' '.join(cmd[2:])} failed:\n{done.stderr}{done.stdout}")
         rows: pd.DataFrame = ResultsStore(tmp).load()
+    # a kept store may hold other rows too: the record is of this run's jobs
+    ran = rows["numerics"] if "numerics" in rows else pd.Series("native", index=rows.index)
+    rows = rows[(ran == mode) & rows["dataset"].isin(_names(datasets)) & rows["seed"].isin(seeds)]
     records, date = [], provenance.now()
     for (dataset, seed), group in rows.sort_values(["dataset", "seed", "learner"]).groupby(["dataset", "seed"], sort=False):
         jobs = {row["learner"]: {"fingerprint": fingerprint(json.loads(row["values"])), "dtw": float(row["dtw"]),
@@ -59,6 +67,13 @@ def run_mode(mode: str, datasets=DATASETS, seeds=SEEDS) -> list[dict]:
         records.append({"mode": mode, "machine": group["machine"].iloc[0], "git": group["git"].iloc[0], "date": date,
                         "dataset": dataset, "seed": int(seed), "jobs": jobs})
     return records
+
+
+def _names(datasets) -> set[str]:
+    """The datasets that names and splits (lasa/six, lasa/heldout) stand for."""
+    from dsbench.runner import expand_datasets
+
+    return set(expand_datasets(list(datasets)))
 
 
 def verdicts(record: dict, earlier: list[dict]) -> dict[str, tuple[set, set, set]]:
@@ -114,11 +129,12 @@ def main(argv=None) -> int:
     ap.add_argument("-d", "--datasets", nargs="+", default=DATASETS, help="datasets or splits (default lasa/GShape)")
     ap.add_argument("-s", "--seeds", nargs="+", type=int, default=SEEDS, help="seeds (default 0)")
     ap.add_argument("--no-record", action="store_true", help="print only; append nothing to reproducibility.jsonl")
+    ap.add_argument("--results", help="run in this store and keep it (with one mode: a leaderboard of its rows)")
     args = ap.parse_args(argv)
     earlier = [json.loads(line) for line in RECORD.read_text().splitlines() if line.strip()] if RECORD.exists() else []
     os.environ.pop("DSBENCH_NUMERICS", None)  # each mode is named on its run's command line
     for mode in args.modes:
-        records = run_mode(mode, args.datasets, args.seeds)
+        records = run_mode(mode, args.datasets, args.seeds, args.results)
         head = records[0]
         where = (f"{head['dataset']} seed {head['seed']}" if len(records) == 1 else
                  f"{len(records)} datasets x seeds ({' '.join(args.datasets)}; seeds {' '.join(map(str, args.seeds))})")

@@ -47,3 +47,8 @@ def test_a_wide_check_counts_per_learner(repro):
     (line,) = repro.tally(mine, theirs)
     assert line.split() == ("portable il2s 3 jobs: 1 DIFFER, 1 the same as another machine's, 1 without another "
                             "machine's record at this code (1 of them the same bits at other code)").split()
+
+
+def test_a_split_names_its_shapes(repro):
+    assert repro._names(["lasa/six", "lasa/GShape"]) == {"lasa/Angle", "lasa/CShape", "lasa/GShape", "lasa/PShape",
+                                                         "lasa/Sshape", "lasa/Worm"}
