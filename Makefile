@@ -22,9 +22,11 @@ $(VENV)/.installed: pyproject.toml $(wildcard plugins/*/pyproject.toml)
 # the headline comparison (issue 21, docs/protocol.md): every learner x the 24 lasa/heldout shapes, which no
 # default was tuned on, x 3 seeds (the default), with 95% bootstrap intervals and tie marks. The tuning split's
 # table (leaderboards/lasa.md) is made by the command in its header. The table is written even when jobs
-# failed (it lists them); make still reports the failure
+# failed (it lists them); make still reports the failure. Portable numerics (dsbench/numerics.py, those of the
+# committed tables) where the CPU has them (x86-64 with AVX2 and FMA): the accuracy columns come out as committed
 leaderboard: env
-	status=0; $(BIN)/dsbench run -d lasa/heldout --results results/lasa -j $(JOBS) || status=$$?; \
+	mode=$$($(BIN)/python -c 'from dsbench import numerics; print("native" if numerics.supported() else "portable")'); \
+	status=0; $(BIN)/dsbench run -d lasa/heldout --results results/lasa -j $(JOBS) --numerics $$mode || status=$$?; \
 	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/heldout -o leaderboards/lasa-heldout.md && \
 	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/heldout --format csv -o leaderboards/lasa-heldout.csv && exit $$status
 

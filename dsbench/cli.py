@@ -171,6 +171,10 @@ def _numerics_of_run(chosen: str | None, executor: str) -> str:
     from dsbench import numerics
 
     mode = chosen or numerics.requested()
+    why = numerics.supported() if mode == "portable" else None
+    if why:  # the committed run files ask for portable: say how to run them on this CPU all the same
+        raise DsbenchError(f"{why}; --numerics native runs the jobs with this CPU's own (their digits will differ "
+                           f"from portable rows')")
     clash = numerics.conflicts() if mode == "portable" else []
     if clash:
         raise DsbenchError(f"portable numerics set their own {', '.join(c.split('=')[0] for c in clash)}, but the "
@@ -337,10 +341,16 @@ def cmd_figures(args) -> int:
     unknown = [n for n in names if n not in FIGURES]
     if unknown:
         raise DsbenchError(f"unknown figure {unknown[0]!r} (choose from {', '.join(FIGURES)})")
+    # the rows read and the jobs run are of this process's numerics, so that what the figures compute from the
+    # models here (rollouts, simulations) takes the same code paths as the jobs did
+    from dsbench import numerics
+
+    if numerics.PROBLEM:  # DSBENCH_NUMERICS=portable asked for and not taken
+        raise DsbenchError(numerics.PROBLEM)
     # the missing jobs of all of them run first, -j at a time; each path shows as soon as its figure is made
     make_figures(names, out=args.out, results=args.results, train=not args.no_train, workers=args.jobs,
                  progress=not args.quiet, ur5e_results=args.ur5e_results, robot_learner=args.robot_learner,
-                 dpi=args.dpi, on_written=lambda paths: print(*paths, sep="\n", flush=True))
+                 dpi=args.dpi, numerics=numerics.current(), on_written=lambda paths: print(*paths, sep="\n", flush=True))
     return 0
 
 
@@ -468,7 +478,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help=json_help)
     p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser("figures", help="the IL2S paper's figures and Table 1 from results and saved models")
+    p = sub.add_parser("figures", help="the IL2S paper's figures and Table 1 from results and saved models",
+                       description="The IL2S paper's figures and Table 1. Their jobs and rows are of this process's "
+                                   "numerics: start it with DSBENCH_NUMERICS=portable for portable ones (those of the "
+                                   "committed tables).")
     p.add_argument("--only", nargs="+", metavar="NAME", help="figures to make (default: all)")
     p.add_argument("--out", default="figures", help="output folder (default: figures)")
     p.add_argument("--results", default="results/lasa", help="results store to read and extend (default: results/lasa)")

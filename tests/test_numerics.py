@@ -143,3 +143,25 @@ def test_a_pinned_worker_on_a_cpu_without_avx2_refuses_its_jobs_before_compiling
                                                    "a CPU with AVX2 and FMA (this one lacks avx2)"}
     monkeypatch.setattr(numerics, "supported", lambda: None)
     assert worker.execute(job)["status"] == "ok"
+
+
+def test_figures_read_and_run_the_rows_of_their_processs_numerics(cli, tmp_path):
+    from dsbench.figures.context import FigureContext
+
+    store, jobs = FigureContext(tmp_path / "res", numerics="portable").jobs("linear", ["lasa/GShape"])
+    assert [j.numerics for j in jobs] == ["portable"]
+    native = FigureContext(tmp_path / "res").jobs("linear", ["lasa/GShape"])[1]
+    assert native[0].key != jobs[0].key  # a native row never stands in for a portable figure's
+    clash = cli("figures", "--only", "table1", "--no-train", "--results", tmp_path / "res",
+                env={numerics.ENV: "portable", "MKL_CBWR": "AUTO"})
+    assert clash.returncode == 2 and "Traceback" not in clash.stderr
+    assert "environment sets MKL_CBWR=AUTO: unset them" in clash.stderr
+
+
+def test_a_portable_run_file_on_a_cpu_without_avx2_says_how_to_run_it_natively(monkeypatch):
+    from dsbench import cli
+
+    monkeypatch.setattr(numerics, "supported", lambda *a: "portable numerics need an x86-64 CPU (this one is arm64)")
+    with pytest.raises(DsbenchError, match=r"this one is arm64\); --numerics native runs the jobs"):
+        cli._numerics_of_run("portable", "local")
+    assert cli._numerics_of_run("native", "local") == "native"

@@ -49,8 +49,9 @@ class FigureContext:
     def __init__(self, results="results/lasa", *, train: bool = True, overrides: dict | None = None,
                  workers: int = 1, progress: bool = False, figure: str = "", executor=None,
                  ur5e_results="results/ur5e", robot_learner: str = "il2s", ur5e_starts=tuple(range(8)),
-                 time_limit: float = 15.0, noise_levels=(0.0, 0.001, 0.003)):
+                 time_limit: float = 15.0, noise_levels=(0.0, 0.001, 0.003), numerics: str = "native"):
         self.store = ResultsStore(results)
+        self.numerics = numerics  # the jobs' (dsbench/numerics.py): those of the rows the figures read
         self.ur5e_store = ResultsStore(ur5e_results)  # the UR5e figures' models: that of leaderboards/ur5e.toml
         self.robot_learner = robot_learner
         self.ur5e_starts = tuple(ur5e_starts)
@@ -85,7 +86,8 @@ class FigureContext:
         params = {**self.overrides.get(learner, {}), **(params or {})}
         key = (str(store.root), learner, tuple(datasets), json.dumps(params, sort_keys=True), tuple(seeds))
         if key not in self._jobs:
-            self._jobs[key] = make_jobs([learner], list(datasets), list(seeds), {learner: params})
+            self._jobs[key] = make_jobs([learner], list(datasets), list(seeds), {learner: params},
+                                       numerics=self.numerics)
         return store, self._jobs[key]
 
     def _run(self, jobs, store) -> None:
