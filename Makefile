@@ -7,6 +7,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 PLUGINS := $(sort $(dir $(wildcard plugins/*/pyproject.toml)))
 JOBS ?= 2
+# the jobs' numerics (dsbench/numerics.py): auto = portable where the CPU can (those of the committed tables),
+# else native; NUMERICS=native takes this CPU's own, about twice as fast for IL2S and not the committed digits
+NUMERICS ?= auto
 
 .PHONY: env leaderboard test bench reproducibility browser clean
 
@@ -22,9 +25,10 @@ $(VENV)/.installed: pyproject.toml $(wildcard plugins/*/pyproject.toml)
 # the headline comparison (issue 21, docs/protocol.md): every learner x the 24 lasa/heldout shapes, which no
 # default was tuned on, x 3 seeds (the default), with 95% bootstrap intervals and tie marks. The tuning split's
 # table (leaderboards/lasa.md) is made by the command in its header. The table is written even when jobs
-# failed (it lists them); make still reports the failure. Portable numerics (dsbench/numerics.py, those of the
-# committed tables) where the CPU has them (x86-64 with AVX2 and FMA): the accuracy columns come out as committed
+# failed (it lists them); make still reports the failure. Numerics: see NUMERICS above (portable needs an x86-64
+# CPU with AVX2 and FMA; with it the accuracy columns come out as committed on any such CPU)
 leaderboard: env
+	mode=$(NUMERICS); [ "$$mode" != auto ] || \
 	mode=$$($(BIN)/python -c 'from dsbench import numerics; print("native" if numerics.supported() else "portable")'); \
 	status=0; $(BIN)/dsbench run -d lasa/heldout --results results/lasa -j $(JOBS) --numerics $$mode || status=$$?; \
 	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/heldout -o leaderboards/lasa-heldout.md && \
