@@ -171,14 +171,15 @@ def _numerics_of_run(chosen: str | None, executor: str) -> str:
     from dsbench import numerics
 
     mode = chosen or numerics.requested()
-    why = numerics.supported() if mode == "portable" else None
-    if why:  # the committed run files ask for portable: say how to run them on this CPU all the same
-        raise DsbenchError(f"{why}; --numerics native runs the jobs with this CPU's own (their digits will differ "
-                           f"from portable rows')")
-    clash = numerics.conflicts() if mode == "portable" else []
-    if clash:
-        raise DsbenchError(f"portable numerics set their own {', '.join(c.split('=')[0] for c in clash)}, but the "
-                           f"environment sets {', '.join(clash)}: unset them")
+    if mode == "portable":
+        why = numerics.supported()
+        if why:  # the committed run files ask for portable: say how to run them on this CPU all the same
+            raise DsbenchError(f"{why}; --numerics native runs the jobs with this CPU's own (their digits will "
+                               f"differ from portable rows')")
+        clash = numerics.conflicts()
+        if clash:
+            raise DsbenchError(f"portable numerics set their own {', '.join(c.split('=')[0] for c in clash)}, but "
+                               f"the environment sets {', '.join(clash)}: unset them")
     if executor == "inline" and mode != numerics.current():
         raise DsbenchError(f"--executor inline runs the jobs in this process, whose numerics are "
                            f"{numerics.current()}: start it with {numerics.ENV}={mode}")
