@@ -26,13 +26,15 @@ $(VENV)/.installed: pyproject.toml $(wildcard plugins/*/pyproject.toml)
 # default was tuned on, x 3 seeds (the default), with 95% bootstrap intervals and tie marks. The tuning split's
 # table (leaderboards/lasa.md) is made by the command in its header. The table is written even when jobs
 # failed (it lists them); make still reports the failure. Numerics: see NUMERICS above (portable needs an x86-64
-# CPU with AVX2 and FMA; with it the accuracy columns come out as committed on any such CPU)
+# CPU with AVX2 and FMA; with it the accuracy columns come out as committed on any such CPU); the tables show the
+# rows of that numerics only, so a store that also holds the other kind (a `NUMERICS=native` run) mixes nothing
 leaderboard: env
 	mode=$(NUMERICS); [ "$$mode" != auto ] || \
 	mode=$$($(BIN)/python -c 'from dsbench import numerics; print("native" if numerics.supported() else "portable")'); \
 	status=0; $(BIN)/dsbench run -d lasa/heldout --results results/lasa -j $(JOBS) --numerics $$mode || status=$$?; \
-	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/heldout -o leaderboards/lasa-heldout.md && \
-	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/heldout --format csv -o leaderboards/lasa-heldout.csv && exit $$status
+	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/heldout --numerics $$mode -o leaderboards/lasa-heldout.md && \
+	$(BIN)/dsbench leaderboard --results results/lasa -d lasa/heldout --numerics $$mode --format csv \
+		-o leaderboards/lasa-heldout.csv && exit $$status
 
 # every core for the tests (one BLAS thread per worker: conftest.py; worksteal: a worker that runs dry takes
 # queued tests from the other, so no long fit is left to run alone at the end), then the real-time ones (the

@@ -47,6 +47,7 @@ def run_mode(mode: str, datasets=DATASETS, seeds=SEEDS, keep: str | None = None)
     import pandas as pd
 
     from dsbench import provenance
+    from dsbench.leaderboard import numerics_of
     from dsbench.results import ResultsStore
 
     with (contextlib.nullcontext(keep) if keep else tempfile.TemporaryDirectory()) as tmp:
@@ -58,8 +59,7 @@ def run_mode(mode: str, datasets=DATASETS, seeds=SEEDS, keep: str | None = None)
             raise SystemExit(f"reproducibility.py: {' '.join(cmd[2:])} failed:\n{done.stderr}{done.stdout}")
         rows: pd.DataFrame = ResultsStore(tmp).load()
     # a kept store may hold other rows too: the record is of this run's jobs
-    ran = rows["numerics"] if "numerics" in rows else pd.Series("native", index=rows.index)
-    rows = rows[(ran == mode) & rows["dataset"].isin(_names(datasets)) & rows["seed"].isin(seeds)]
+    rows = rows[(numerics_of(rows) == mode) & rows["dataset"].isin(_names(datasets)) & rows["seed"].isin(seeds)]
     records, date = [], provenance.now()
     for (dataset, seed), group in rows.sort_values(["dataset", "seed", "learner"]).groupby(["dataset", "seed"], sort=False):
         jobs = {row["learner"]: {"fingerprint": fingerprint(json.loads(row["values"])), "dtw": float(row["dtw"]),

@@ -218,8 +218,10 @@ def cmd_run(args) -> int:
 
 def _numerics_line(rows) -> list[str]:
     """The header's line on the rows' numerics (dsbench/numerics.py), when any ran other than native (the default)."""
-    modes = rows["numerics"].fillna("native") if "numerics" in rows else None
-    if modes is None or (modes == "native").all():
+    from dsbench.leaderboard import numerics_of
+
+    modes = numerics_of(rows)
+    if (modes == "native").all():
         return []
     counts = modes.value_counts()
     if len(counts) == 1:
@@ -234,7 +236,7 @@ def cmd_leaderboard(args) -> int:
     from dsbench.leaderboard import latest, load_rows, render
     from dsbench.runner import short_dataset_name
 
-    df, notes = load_rows(args.results, args.dataset, args.protocol)
+    df, notes = load_rows(args.results, args.dataset, args.protocol, args.numerics)
     metrics = args.metric or None
     command = "dsbench " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     shown = latest(df)  # the rows the table is made of: reruns supersede older rows
@@ -342,8 +344,8 @@ def cmd_figures(args) -> int:
     unknown = [n for n in names if n not in FIGURES]
     if unknown:
         raise DsbenchError(f"unknown figure {unknown[0]!r} (choose from {', '.join(FIGURES)})")
-    # the rows read and the jobs run are of this process's numerics, so that what the figures compute from the
-    # models here (rollouts, simulations) takes the same code paths as the jobs did
+    # the rows read and the jobs run are of this process's numerics (FigureContext), so a portable gallery needs
+    # the pins in place before Python started
     from dsbench import numerics
 
     if numerics.PROBLEM:  # DSBENCH_NUMERICS=portable asked for and not taken
@@ -351,7 +353,7 @@ def cmd_figures(args) -> int:
     # the missing jobs of all of them run first, -j at a time; each path shows as soon as its figure is made
     make_figures(names, out=args.out, results=args.results, train=not args.no_train, workers=args.jobs,
                  progress=not args.quiet, ur5e_results=args.ur5e_results, robot_learner=args.robot_learner,
-                 dpi=args.dpi, numerics=numerics.current(), on_written=lambda paths: print(*paths, sep="\n", flush=True))
+                 dpi=args.dpi, on_written=lambda paths: print(*paths, sep="\n", flush=True))
     return 0
 
 
@@ -361,10 +363,11 @@ def cmd_report(args) -> int:
     # the command as it can be rerun (sys.argv is another program's when main() is called in-process)
     words = ["dsbench", "report", "--results", str(args.results), "-o", str(args.output)]
     words += [w for d in args.dataset or [] for w in ("-d", d)] + (["--protocol", args.protocol] if args.protocol else [])
+    words += ["--numerics", args.numerics] if args.numerics else []
     words += ["--no-sim"] * args.no_sim + ["--no-fields"] * args.no_fields
     command = " ".join(shlex.quote(w) for w in words)
     info = build_report(args.results, args.output, command=command, datasets=args.dataset, protocol=args.protocol,
-                        workers=args.jobs, progress=not args.quiet, fields=not args.no_fields, sim=not args.no_sim,
+                        numerics=args.numerics, workers=args.jobs, progress=not args.quiet, fields=not args.no_fields, sim=not args.no_sim,
                         log=None if args.quiet else lambda line: print(line, file=sys.stderr))
     print(info.line())
     return 0
@@ -443,6 +446,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-d", "--dataset", action="append", help="only these datasets or groups")
     p.add_argument("--protocol", choices=["v2", "lodo"], default=None,
                    help="only rows of this protocol (needed when a store holds both: they never share a table)")
+    p.add_argument("--numerics", choices=["native", "portable"], default=None,
+                   help="only rows of these numerics (default: both; of a job run both ways the newest row counts)")
     p.add_argument("--format", default="md", choices=["md", "csv", "html"], help="table format (default md)")
     p.add_argument("-m", "--metric", action="append",
                    help="metrics to show (repeatable; default: the UR5e task metrics on task runs, else protocol metrics)")
@@ -502,6 +507,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-d", "--dataset", action="append", help="only these datasets or groups")
     p.add_argument("--protocol", choices=["v2", "lodo"], default=None,
                    help="only rows of this protocol (needed when a store holds both)")
+    p.add_argument("--numerics", choices=["native", "portable"], default=None,
+                   help="only rows of these numerics (default: both; of a job run both ways the newest row counts)")
     p.add_argument("-j", "--jobs", type=COUNT, default=min(os.cpu_count() or 1, 4),
                    help="processes drawing pictures (default: the CPU count, at most 4)")
     p.add_argument("--no-sim", action="store_true",

@@ -202,14 +202,22 @@ def staleness(df: pd.DataFrame) -> pd.Series:
     return pd.Series(reasons, index=df.index, dtype=object)
 
 
+def numerics_of(rows: pd.DataFrame) -> pd.Series:
+    """Per row, the numerics it ran with: "native" for rows written before the column existed."""
+    if "numerics" not in rows.columns:
+        return pd.Series("native", index=rows.index, dtype=object)
+    return rows["numerics"].fillna("native")
+
+
 def is_stale(why: pd.Series) -> pd.Series:
     """Per row of ``staleness``'s answer, whether the row is stale (a run here would make it again): unchecked
     rows are not."""
     return why.isin(list(STALE_REASONS))
 
 
-def load_rows(results, datasets=None, protocol=None) -> tuple[pd.DataFrame, list[str]]:
-    """The rows a table is made from: the store's, narrowed to ``datasets`` and the ``protocol`` family, less
+def load_rows(results, datasets=None, protocol=None, numerics=None) -> tuple[pd.DataFrame, list[str]]:
+    """The rows a table is made from: the store's, narrowed to ``datasets``, the ``protocol`` family and the
+    ``numerics`` (dsbench/numerics.py: "native" or "portable"; None: both, the newest row of a job winning), less
     the rows a run here would not serve from the cache (code, plugin versions or data changed since), so a
     table never mixes in results of code that has since changed. Returns them and the sentences that say what
     was left out or could not be checked, for the table's header."""
@@ -226,6 +234,13 @@ def load_rows(results, datasets=None, protocol=None) -> tuple[pd.DataFrame, list
         df = df[df["protocol"].map(protocol_family) == protocol]
         if df.empty:
             raise DsbenchError(f"no rows of protocol {protocol} in {results}")
+    if numerics:
+        # a row written before numerics existed ran native
+        df = df[numerics_of(df) == numerics]
+        if df.empty:
+            raise DsbenchError(f"no rows of {numerics} numerics in {results}"
+                               + (f" for {', '.join(datasets)}" if datasets else "")
+                               + f"; `dsbench run --numerics {numerics}` makes them")
     why = staleness(df)
     stale = is_stale(why)
     notes = []

@@ -101,9 +101,19 @@ def test_rows_of_each_numerics_are_their_own_and_the_table_says_which(cli, tmp_p
     board = cli("leaderboard", "--results", results, "-m", "dtw")
     assert board.returncode == 0, board.stderr
     assert "Numerics:" not in board.stdout  # the later row (native) supersedes the portable one: a native table
+    # --numerics keeps one kind of row: the portable row, although the native one is newer
+    kept = cli("leaderboard", "--results", results, "-m", "dtw", "--numerics", "portable")
+    assert kept.returncode == 0, kept.stderr
+    assert "Numerics: portable (the same code paths" in kept.stdout and "from 1 jobs" in kept.stdout
     only = tmp_path / "portable-only"
     cli(*run[:-3], "--results", only, "-q", "--numerics", "portable")
     assert "Numerics: portable (the same code paths" in cli("leaderboard", "--results", only).stdout
+    missing = cli("leaderboard", "--results", only, "--numerics", "native")
+    assert missing.returncode == 2 and missing.stderr.strip().splitlines() == [
+        f"dsbench: error: no rows of native numerics in {only}; `dsbench run --numerics native` makes them"]
+    page = tmp_path / "page"  # the report reads the rows the same way, and writes nothing when none is left
+    refused = cli("report", "--results", only, "-o", page, "--numerics", "native", "--no-sim", "--no-fields", "-q")
+    assert refused.returncode == 2 and "no rows of native numerics" in refused.stderr and not page.exists()
 
 
 def test_a_job_whose_worker_ran_other_numerics_fails_with_the_reason(tmp_path, toy_dataset):
@@ -145,13 +155,19 @@ def test_a_pinned_worker_on_a_cpu_without_avx2_refuses_its_jobs_before_compiling
     assert worker.execute(job)["status"] == "ok"
 
 
-def test_figures_read_and_run_the_rows_of_their_processs_numerics(cli, tmp_path):
+def test_figures_read_and_run_the_rows_of_their_processs_numerics(cli, tmp_path, monkeypatch):
     from dsbench.figures.context import FigureContext
 
-    store, jobs = FigureContext(tmp_path / "res", numerics="portable").jobs("linear", ["lasa/GShape"])
-    assert [j.numerics for j in jobs] == ["portable"]
     native = FigureContext(tmp_path / "res").jobs("linear", ["lasa/GShape"])[1]
+    assert [j.numerics for j in native] == ["native"]
+    for name, value in numerics.PINS.items():  # a process started with the pins: its figures are portable
+        monkeypatch.setenv(name, value)
+    store, jobs = FigureContext(tmp_path / "res").jobs("linear", ["lasa/GShape"])
+    assert [j.numerics for j in jobs] == ["portable"]
     assert native[0].key != jobs[0].key  # a native row never stands in for a portable figure's
+    assert FigureContext(tmp_path / "res", numerics="native").numerics == "native"
+    for name in numerics.PINS:
+        monkeypatch.delenv(name)
     clash = cli("figures", "--only", "table1", "--no-train", "--results", tmp_path / "res",
                 env={numerics.ENV: "portable", "MKL_CBWR": "AUTO"})
     assert clash.returncode == 2 and "Traceback" not in clash.stderr

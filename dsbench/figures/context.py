@@ -49,9 +49,13 @@ class FigureContext:
     def __init__(self, results="results/lasa", *, train: bool = True, overrides: dict | None = None,
                  workers: int = 1, progress: bool = False, figure: str = "", executor=None,
                  ur5e_results="results/ur5e", robot_learner: str = "il2s", ur5e_starts=tuple(range(8)),
-                 time_limit: float = 15.0, noise_levels=(0.0, 0.001, 0.003), numerics: str = "native"):
+                 time_limit: float = 15.0, noise_levels=(0.0, 0.001, 0.003), numerics: str | None = None):
+        from dsbench import numerics as modes
+
         self.store = ResultsStore(results)
-        self.numerics = numerics  # the jobs' (dsbench/numerics.py): those of the rows the figures read
+        # the jobs' (dsbench/numerics.py), those of the rows the figures read: by default this process's, so that
+        # the rollouts and simulations the figures run here take the code paths the jobs took
+        self.numerics = numerics or modes.current()
         self.ur5e_store = ResultsStore(ur5e_results)  # the UR5e figures' models: that of leaderboards/ur5e.toml
         self.robot_learner = robot_learner
         self.ur5e_starts = tuple(ur5e_starts)

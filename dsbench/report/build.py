@@ -149,8 +149,8 @@ def folder_size(path: Path) -> int:
     return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
 
 
-def build_report(results, out, *, command: str = "dsbench report", datasets=None, protocol=None, workers: int = 1,
-                 progress: bool = True, fields: bool = True, sim: bool = True, log=None) -> ReportInfo:
+def build_report(results, out, *, command: str = "dsbench report", datasets=None, protocol=None, numerics=None,
+                 workers: int = 1, progress: bool = True, fields: bool = True, sim: bool = True, log=None) -> ReportInfo:
     """Write the report of the store ``results`` to the folder ``out`` (see the module docstring)."""
     t0 = time.perf_counter()
     out = Path(out)
@@ -164,7 +164,7 @@ def build_report(results, out, *, command: str = "dsbench report", datasets=None
         pool = assets_mod.start_pool(workers) if (fields or sim) and first else None
         try:
             return _build(results, out, t0, pool, command=command, datasets=datasets, protocol=protocol,
-                          workers=workers, progress=progress, fields=fields, sim=sim, log=log)
+                          numerics=numerics, workers=workers, progress=progress, fields=fields, sim=sim, log=log)
         finally:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
@@ -198,11 +198,11 @@ def _terminate_as_interrupt():
         signal.signal(signal.SIGTERM, previous)
 
 
-def _build(results, out: Path, t0: float, pool, *, command, datasets, protocol, workers, progress, fields, sim,
+def _build(results, out: Path, t0: float, pool, *, command, datasets, protocol, numerics, workers, progress, fields, sim,
            log) -> ReportInfo:
     from dsbench.report.page import render_page
 
-    df, notes = leaderboard.load_rows(results, datasets, protocol)
+    df, notes = leaderboard.load_rows(results, datasets, protocol, numerics)
     store_root = Path(results).resolve()
     metrics = list(leaderboard.default_metrics(df))
     table, units = leaderboard.summary(df, metrics)  # refuses a store mixing protocols, as the leaderboard does
