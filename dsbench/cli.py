@@ -367,8 +367,8 @@ def cmd_report(args) -> int:
     words += ["--no-sim"] * args.no_sim + ["--no-fields"] * args.no_fields
     command = " ".join(shlex.quote(w) for w in words)
     info = build_report(args.results, args.output, command=command, datasets=args.dataset, protocol=args.protocol,
-                        numerics=args.numerics, workers=args.jobs, progress=not args.quiet, fields=not args.no_fields, sim=not args.no_sim,
-                        log=None if args.quiet else lambda line: print(line, file=sys.stderr))
+                        numerics=args.numerics, workers=args.jobs, progress=not args.quiet, fields=not args.no_fields,
+                        sim=not args.no_sim, log=None if args.quiet else lambda line: print(line, file=sys.stderr))
     print(info.line())
     return 0
 

@@ -235,7 +235,6 @@ def load_rows(results, datasets=None, protocol=None, numerics=None) -> tuple[pd.
         if df.empty:
             raise DsbenchError(f"no rows of protocol {protocol} in {results}")
     if numerics:
-        # a row written before numerics existed ran native
         df = df[numerics_of(df) == numerics]
         if df.empty:
             raise DsbenchError(f"no rows of {numerics} numerics in {results}"
