@@ -150,7 +150,8 @@ def folder_size(path: Path) -> int:
 
 
 def build_report(results, out, *, command: str = "dsbench report", datasets=None, protocol=None, numerics=None,
-                 workers: int = 1, progress: bool = True, fields: bool = True, sim: bool = True, log=None) -> ReportInfo:
+                 workers: int = 1, progress: bool = True, fields: bool = True, sim: bool = True,
+                 log=None) -> ReportInfo:
     """Write the report of the store ``results`` to the folder ``out`` (see the module docstring)."""
     t0 = time.perf_counter()
     out = Path(out)
@@ -198,8 +199,8 @@ def _terminate_as_interrupt():
         signal.signal(signal.SIGTERM, previous)
 
 
-def _build(results, out: Path, t0: float, pool, *, command, datasets, protocol, numerics, workers, progress, fields, sim,
-           log) -> ReportInfo:
+def _build(results, out: Path, t0: float, pool, *, command, datasets, protocol, numerics, workers, progress, fields,
+           sim, log) -> ReportInfo:
     from dsbench.report.page import render_page
 
     df, notes = leaderboard.load_rows(results, datasets, protocol, numerics)
