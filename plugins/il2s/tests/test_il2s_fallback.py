@@ -55,6 +55,17 @@ def test_a_poor_plain_fit_is_fitted_again_and_the_better_fit_kept(nshape, monkey
     assert np.array_equal(loaded.predict(probe), model.predict(probe))
 
 
+def test_the_second_fit_trains_three_of_its_copies_past_the_halving(nshape, monkeypatch):
+    # one candidate, both anchors, warped and plain: four copies, of which FALLBACK_WARP's three survivors train on
+    monkeypatch.setattr(L, "FALLBACK_WARP", {**L.FALLBACK_WARP, "epochs": 60})
+    model = IL2S(epochs=2, warp_fallback=1e-9, **{**TINY, "checkpoints": 2}).fit(nshape)
+    assert model.fallback_ == "kept the second fit"
+    state = model.state_dict()
+    scores, halving = state["selection_scores"], state["selection_halving_scores"]
+    assert scores.shape == (2, 4) and state["selection_warped"].sum() == 2
+    assert not np.isnan(halving).any() and (~np.isnan(scores[-1])).sum() == 3  # NaN: a copy stopped at the halving
+
+
 def test_a_second_fit_that_strands_more_probe_starts_is_not_kept(nshape, monkeypatch):
     monkeypatch.setattr(L, "FALLBACK_WARP", {**L.FALLBACK_WARP, "epochs": 60})
     home = L._final_home
