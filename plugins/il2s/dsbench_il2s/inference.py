@@ -55,28 +55,49 @@ _GOAL = _NPARAMS
 
 
 # reassociation lets LLVM vectorise the dot products; no assumption about NaN or inf
-_JIT = dict(cache=True, fastmath={"reassoc", "contract"})
+_JIT = dict(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy")
 
 
-@numba.njit(**_JIT)
-def _tanh(u):
-    """tanh through one exp (within 1 ulp of libm's tanh, about 3x faster here)."""
-    e = math.exp(-2.0 * abs(u))
-    t = (1.0 - e) / (1.0 + e)
-    return t if u >= 0.0 else -t
+# tanh through a hand-written exp (Cody-Waite reduction by ln 2, a degree-13 polynomial for e^r − 1, 2^k
+# from its exponent bits) so that a layer's units go through the vector unit together: a call of libm's exp
+# per unit cannot be vectorised, and was half of a single-state query. Within 3 ulp of libm's tanh (tested),
+# also near 0, where (1 − e^{−2|u|}) / (1 + e^{−2|u|}) loses digits.
+_LN2_HI, _LN2_LO = 6.93147180369123816490e-01, 1.90821492927058770002e-10  # k ln2_hi exact for |k| < 2^20
+_INV_LN2 = 1.44269504088896338700e+00
+_ROUND = 6755399441055744.0  # 1.5 · 2^52: adding it rounds to an integer, held in the low mantissa bits
+_EXPM1 = tuple(1.0 / math.factorial(n) for n in range(13, 1, -1))  # 1/13! … 1/2!, for Horner
+_SATURATE = 40.0  # tanh(20) rounds to 1: e^{−40} needs no larger exponents
+
+
+@numba.njit(cache=True, fastmath={"contract"}, error_model="numpy")
+def _tanh_layer(u, out, n):
+    """out[:n] = tanh(u[:n]); out is also the scratch of 2^k (no ``reassoc``: it would fold the rounding
+    constant away; ``error_model="numpy"``: Python's check of every division for 0 stops LLVM vectorising)."""
+    bits = out[:n].view(np.int64)
+    for o in range(n):
+        out[o] = -min(2.0 * abs(u[o]), _SATURATE) * _INV_LN2 + _ROUND  # k = round(−2|u| / ln 2) + _ROUND
+    for o in range(n):
+        bits[o] = (bits[o] + 1023) << 52  # k's low bits into the exponent field: 2^k (k in [−58, 0])
+    for o in range(n):
+        x = -min(2.0 * abs(u[o]), _SATURATE)
+        k = (x * _INV_LN2 + _ROUND) - _ROUND
+        r = (x - k * _LN2_HI) - k * _LN2_LO  # |r| <= ln2 / 2
+        p = _EXPM1[0]
+        for c in _EXPM1[1:]:
+            p = p * r + c
+        scale = out[o]
+        em1 = scale * (p * r * r + r) + (scale - 1.0)  # e^x − 1 = 2^k (e^r − 1) + 2^k − 1
+        out[o] = math.copysign(-em1 / (2.0 + em1), u[o])
 
 
 @numba.njit(**_JIT)
 def _act(u, d, inv_d, smooth):
     """σ(u), σ'(u): the smooth ReLU of width d (inv_d = 1 / d: no division per unit), or ReLU."""
-    if u <= 0.0:
-        return 0.0, 0.0
-    if not smooth:
-        return u, 1.0
-    if u < d:
-        s = u * inv_d
-        return 0.5 * u * s, s
-    return u - 0.5 * d, 1.0
+    # selects, not branches: a layer's units go through the vector unit together
+    linear = (not smooth) or u >= d
+    s = 1.0 if linear else u * inv_d
+    sig = (u - 0.5 * d if smooth else u) if linear else 0.5 * u * s
+    return (sig if u > 0.0 else 0.0), (s if u > 0.0 else 0.0)
 
 
 def coupling_masks(dim: int, layers: int) -> list[tuple[list[int], list[int]]]:
@@ -103,30 +124,36 @@ def _act_array(u: np.ndarray, d: float, smooth: bool) -> tuple[np.ndarray, np.nd
 def _fcnn(xn, theta, layout, a, b, h):
     """h(xn) into ``h``: tanh hidden layers, linear output; a, b: scratch of the widest layer.
 
-    Layer k's weights (out, in) then biases lie flat in ``theta`` from offset FC; each layer is
-    taken as one 2-D view, so the dot products index with loop counters alone and LLVM vectorises
-    them (an offset of unknown sign costs a wraparound branch per element; a view per row, a
-    reference count each).
+    Layer k's weights then biases lie flat in ``theta`` from offset FC, each layer taken as one 2-D view
+    (a view per row would cost a reference count each): a hidden layer's transposed (in, out), so that
+    b += W[i] a[i] runs over its units in the vector unit, with no sum across a vector; the output
+    layer's (out, in), a few dot products over the last hidden layer.
     """
     dim, layers = layout[_DIM], layout[_NFC]
     for j in range(dim):
         a[j] = xn[j]
     pos, n_in = layout[_FC], dim
-    for k in range(layers):
+    for k in range(layers - 1):
         n_out = layout[_WIDTHS + k]
-        W = theta[pos: pos + n_out * n_in].reshape((n_out, n_in))
-        bias = theta[pos + n_out * n_in: pos + n_out * n_in + n_out]
+        W = theta[pos: pos + n_in * n_out].reshape((n_in, n_out))
+        bias = theta[pos + n_in * n_out: pos + n_in * n_out + n_out]
         for o in range(n_out):
-            acc = bias[o]
-            for i in range(n_in):
-                acc += W[o, i] * a[i]
-            b[o] = _tanh(acc) if k < layers - 1 else acc
-        for o in range(n_out):
-            a[o] = b[o]
-        pos += n_out * n_in + n_out
+            b[o] = bias[o]
+        for i in range(n_in):
+            ai = a[i]
+            for o in range(n_out):
+                b[o] += W[i, o] * ai
+        _tanh_layer(b, a, n_out)  # a is read no more: the next layer's input
+        pos += n_in * n_out + n_out
         n_in = n_out
-    for j in range(dim):
-        h[j] = a[j]
+    n_out = layout[_WIDTHS + layers - 1]
+    W = theta[pos: pos + n_out * n_in].reshape((n_out, n_in))
+    bias = theta[pos + n_out * n_in: pos + n_out * n_in + n_out]
+    for o in range(n_out):
+        acc = bias[o]
+        for i in range(n_in):
+            acc += W[o, i] * a[i]
+        h[o] = acc
 
 
 @numba.njit(**_JIT)
@@ -134,26 +161,28 @@ def _icnn(xn, theta, layout, d, smooth, grad, z, s, delta):
     """∇g(xn) into ``grad``; returns g(xn). z, s, delta: scratch of Σ widths.
 
     z₁ = σ(W₀x + b₀), z_{i+1} = σ(U_i z_i + W_i x + b_i), g = u z_L + w x + b. In ``theta`` from
-    offset IC: W stacked over the layers (Σ widths + 1, dim; g's row last), b likewise, then
-    U₁ … U_{L−1} and u, each (out, in). z, σ' and δ hold every hidden layer side by side.
+    offset IC: W stacked over the layers and transposed (dim, Σ widths + 1; g's column last: Wx for
+    every unit at once runs over the units in the vector unit, and so does ∇g's Wᵀδ per coordinate),
+    b likewise, then U₁ … U_{L−1} and u, each (out, in). z, σ' and δ hold every hidden layer side by side.
     """
     dim, hidden = layout[_DIM], layout[_NIC]
     widths = layout[_WIDTHS + layout[_NFC]: _WIDTHS + layout[_NFC] + hidden]
     total = 0
     for k in range(hidden):
         total += widths[k]
-    W = theta[layout[_IC]: layout[_IC] + (total + 1) * dim].reshape((total + 1, dim))
+    W = theta[layout[_IC]: layout[_IC] + dim * (total + 1)].reshape((dim, total + 1))
     bias = theta[layout[_IC] + (total + 1) * dim: layout[_IC] + (total + 1) * (dim + 1)]
     inv_d = 1.0 / d
     upos = layout[_IC] + (total + 1) * (dim + 1)
+    for o in range(total):  # W x + b of every hidden unit; layer k > 0 adds U_k z_k when its turn comes
+        z[o] = bias[o]
+    for j in range(dim):
+        xj = xn[j]
+        for o in range(total):
+            z[o] += W[j, o] * xj
     lo = 0
     for k in range(hidden):
         hi = lo + widths[k]
-        for o in range(lo, hi):
-            acc = bias[o]
-            for j in range(dim):
-                acc += W[o, j] * xn[j]
-            z[o] = acc
         if k:
             n_in = widths[k - 1]
             plo = lo - n_in
@@ -173,7 +202,7 @@ def _icnn(xn, theta, layout, d, smooth, grad, z, s, delta):
     u = theta[upos: upos + n_in]
     g = bias[total]
     for j in range(dim):
-        g += W[total, j] * xn[j]
+        g += W[j, total] * xn[j]
     for i in range(n_in):
         g += u[i] * z[plo + i]
         delta[plo + i] = u[i] * s[plo + i]
@@ -196,11 +225,10 @@ def _icnn(xn, theta, layout, d, smooth, grad, z, s, delta):
             back[i] *= s[plo + i]
         hi = lo
     for j in range(dim):
-        grad[j] = W[total, j]
-    for o in range(total):
-        dl = delta[o]
-        for j in range(dim):
-            grad[j] += W[o, j] * dl
+        acc = W[j, total]
+        for o in range(total):
+            acc += W[j, o] * delta[o]
+        grad[j] = acc
     return g
 
 
@@ -217,8 +245,8 @@ def _goal(theta, layout, work):
     y0 = out[2 * dim + 1:]
     y0[:] = 0.0
     if layout[_NWARP]:
-        _, _, cache, _, _ = _warp_scratch(work, layout)
-        _warp_forward(zero, theta, layout, p[_BOUND], y0, cache)
+        _, _, cache, q, r = _warp_scratch(work, layout)
+        _warp_forward(zero, theta, layout, p[_BOUND], y0, cache, q, r)
     g0 = _icnn(y0, theta, layout, p[_D], p[_SMOOTH] > 0.0, out[dim: 2 * dim], z, s, delta)
     if p[_TANGENT] == 0.0:
         out[dim: 2 * dim] = 0.0
@@ -301,9 +329,9 @@ def _record_offsets(layout, layer):
 
 
 @numba.njit(**_JIT)
-def _warp_forward(xn, theta, layout, bound, y, cache):
+def _warp_forward(xn, theta, layout, bound, y, cache, q, r):
     """y = φ(xn); ``cache`` keeps per layer x_b, the hidden units, exp(s) and s' (dim, width, dim, dim) for
-    ``_warp_vjp``."""
+    ``_warp_vjp``; q (2 dim), r (width): scratch."""
     dim, width = layout[_DIM], layout[_WWIDTH]
     for j in range(dim):
         y[j] = xn[j]
@@ -314,13 +342,19 @@ def _warp_forward(xn, theta, layout, bound, y, cache):
             acc = theta[b1 + o]
             for i in range(na):
                 acc += theta[w1 + o * na + i] * y[layout[ia + i]]
-            cache[h + o] = _tanh(acc)
+            r[o] = acc
+        _tanh_layer(r, cache[h: h + width], width)
         for i in range(nb):
-            raw, t = theta[b2 + i], theta[b2 + nb + i]
+            raw = theta[b2 + i]
             for o in range(width):
                 raw += theta[w2 + i * width + o] * cache[h + o]
+            q[i] = raw
+        _tanh_layer(q, q[nb:], nb)
+        for i in range(nb):
+            t = theta[b2 + nb + i]
+            for o in range(width):
                 t += theta[w2 + (nb + i) * width + o] * cache[h + o]
-            th = _tanh(raw)
+            th = q[nb + i]
             cache[es + i] = math.exp(bound * th)
             cache[ds + i] = bound * (1.0 - th * th)
             j = layout[ib + i]
@@ -410,7 +444,7 @@ def _warped_row(xn, nx, h, theta, layout, work, fhat, grad_v):
     _, _, grad, _, _ = _row_scratch(work, layout)
     y, gy, cache, q, r = _warp_scratch(work, layout)
     h0, grad0, g0, y0 = goal[:dim], goal[dim: 2 * dim], goal[2 * dim], goal[2 * dim + 1:]
-    _warp_forward(xn, theta, layout, p[_BOUND], y, cache)
+    _warp_forward(xn, theta, layout, p[_BOUND], y, cache, q, r)
     g = _icnn(y, theta, layout, d, smooth, grad, z, s, delta)
     u, ny = g - g0, 0.0
     for j in range(dim):
@@ -497,9 +531,11 @@ def _pack(params, fc_w, fc_b, ic_W, ic_b, ic_U, scale, warp=()) -> tuple[np.ndar
     call here). ``warp``: per coupling layer (a, b, W1, b1, W2, b2), as ``networks.Warp`` holds them."""
     dim = ic_W.shape[1]
     widths = [int(u.shape[1]) for u in ic_U]  # U_i (w_{i+1}, w_i); u (1, w_L)
-    fc_parts = [part for w, b in zip(fc_w, fc_b) for part in (w.ravel(), b)]
+    # the hidden layers' weights and the ICNN's W transposed, as ``_fcnn`` and ``_icnn`` read them
+    fc_parts = [part for k, (w, b) in enumerate(zip(fc_w, fc_b))
+                for part in ((w.T if k < len(fc_w) - 1 else w).ravel(), b)]
     head = [params, np.zeros(3 * dim + 1), scale]
-    ic_parts = [ic_W.ravel(), ic_b, *(u.ravel() for u in ic_U)]
+    ic_parts = [ic_W.T.ravel(), ic_b, *(u.ravel() for u in ic_U)]
     fc_out = [int(w.shape[0]) for w in fc_w]
     header = np.zeros(_WIDTHS, np.int64)
     header[_DIM], header[_NFC], header[_NIC] = dim, len(fc_w), len(widths)

@@ -74,7 +74,7 @@ FAR_FIELDS = ("auto", "free", "guided")
 COMPILE_STEPS, COMPILES = 1000, ("auto", True, False)
 
 #: the second fit of ``warp_fallback``: the settings of the side-by-side entry (leaderboards/lasa-warp.toml), warped
-#: and plain copies trained together, two coupling layers of 8 units, with three survivors of the halving (its 12
+#: and plain copies trained together, two coupling layers of 8 units, with three survivors of the halving (its 16
 #: copies are twice the plain fit's): with two, lasa/Sshape seed 0 kept a warped copy at 289 mm where the third
 #: reproduces at 78, and the other 15 of the 16 lasa/all jobs that fall back kept the same copy either way
 FALLBACK_WARP = {"warp_layers": 2, "warp_width": 8, "warp_plain": True, "survivors": 3}

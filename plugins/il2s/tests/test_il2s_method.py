@@ -263,6 +263,30 @@ def test_single_state_path_matches_the_batch_path(gshape, params):
         model.predict(np.zeros((1, 3)))
 
 
+def test_the_kernels_tanh_is_within_3_ulp_of_libm_over_every_scale_and_keeps_the_special_values():
+    import math
+
+    from dsbench_il2s.inference import _tanh_layer
+
+    rng = np.random.default_rng(0)
+    for scale in (1e-300, 1e-9, 1e-4, 0.1, 1.0, 3.0, 10.0, 30.0, 1e6):
+        u = rng.standard_normal(20_000) * scale
+        out = np.full_like(u, np.nan)
+        _tanh_layer(u, out, len(u))
+        exact = np.array([math.tanh(v) for v in u])
+        assert np.max(np.abs(out - exact) / np.spacing(np.abs(exact))) <= 3.0, scale
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 19.0, -19.0, 1e-320])
+    out = np.empty_like(special)
+    _tanh_layer(special, out, len(special))
+    assert out[0] == 0.0 and not np.signbit(out[0]) and out[1] == 0.0 and np.signbit(out[1])
+    assert list(out[2:4]) == [1.0, -1.0] and np.isnan(out[4])
+    assert abs(out[5] - math.tanh(19.0)) <= 2.3e-16 and out[6] == -out[5] and out[7] == 1e-320  # subnormal kept
+    # only the first n are written
+    out = np.full(4, 7.0)
+    _tanh_layer(np.ones(4), out, 2)
+    assert list(out[2:]) == [7.0, 7.0]
+
+
 def test_far_field_pull_acts_only_outside_the_damping_radius(gshape):
     from dsbench_il2s.inference import QueryPath
 
