@@ -21,6 +21,7 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from unittest import mock
 
 # kernel files loaded under other module names must not meet each other's numba caches
 os.environ.setdefault("NUMBA_CACHE_DIR", tempfile.mkdtemp(prefix="il2s_query_numba_"))
@@ -30,8 +31,8 @@ import numpy as np  # noqa: E402
 from dsbench.baseline import LinearDS  # noqa: E402
 from dsbench.evaluation import single_state_us  # noqa: E402
 from dsbench.lasa import load_shape  # noqa: E402
-from dsbench_il2s import inference  # noqa: E402
-from dsbench_il2s.learner import IL2S, _anchor  # noqa: E402
+from dsbench_il2s import inference, learner  # noqa: E402
+from dsbench_il2s.learner import IL2S  # noqa: E402
 
 
 def load_kernel(path: Path, name: str):
@@ -42,9 +43,9 @@ def load_kernel(path: Path, name: str):
 
 
 def query_path(kernel, model: IL2S):
-    state = model.state_dict()
-    return kernel.QueryPath(state, alpha=model._rate(state), eps=model.eps, d=model.d, kind=model.activation,
-                            damping=model.damping, anchor=_anchor(state))
+    """The model's query path built by the learner's own ``_query_path``, with ``kernel``'s QueryPath class."""
+    with mock.patch.object(learner, "QueryPath", kernel.QueryPath):
+        return model._query_path(model.state_dict())
 
 
 def main(argv=None) -> int:
