@@ -20,7 +20,8 @@ demos by DTW (``_reproduction_error``), instead of trusting one draw. The projec
 any decay rate it is evaluated with, so each candidate is also scored at a few faster rates
 α' > α (a stronger certificate) and answers with its best (``decay_rates``). Only the copies that
 score best at mid-training train to the end (``survivors``, ``halving``: successive halving).
-A plain fit whose kept model still reproduces the demos poorly (a convex V cannot follow them: lasa/NShape), or
+A plain fit whose kept model still reproduces the demos poorly (a convex V cannot follow them: lasa/NShape; poorly:
+against their reach, or farther from them than they are from one another), or
 still strands probe starts (a V whose valley is so sharp that the protocol's Euler steps chatter across it), is
 fitted again with warped and plain copies side by side, and the better of the two fits is kept (``warp_fallback``).
 """
@@ -78,6 +79,14 @@ COMPILE_STEPS, COMPILES = 1000, ("auto", True, False)
 #: copies are twice the plain fit's): with two, lasa/Sshape seed 0 kept a warped copy at 289 mm where the third
 #: reproduces at 78, and the other 15 of the 16 lasa/all jobs that fall back kept the same copy either way
 FALLBACK_WARP = {"warp_layers": 2, "warp_width": 8, "warp_plain": True, "survivors": 3}
+
+#: a plain fit also falls back (``warp_fallback``) when its reproductions stray from the demos by more than this times
+#: the demos' own disagreement, their mean pairwise DTW (``_demo_spread``): a model farther from the demos than they
+#: are from one another has not learned their motion. The relative threshold measures against the demos' reach, which
+#: on a shape whose demos agree closely lets a poor fit pass: lasa/Sine seed 2 reproduced 69.2 mm from its demos
+#: (0.044 of the reach, under 0.06) where they lie 57.3 mm from one another. 1 is the rule's own scale, tuned on no
+#: shape; demos drawn from far-apart starts (lasa/Multi_Models_*: 550-630 mm apart) leave it to the relative threshold
+SPREAD_FALLBACK = 1.0
 
 #: the decay rates a candidate is also scored with (``decay_rates`` of them): α·RATE_FACTOR, α·RATE_FACTOR², ...
 RATE_FACTOR = math.sqrt(2.0)
@@ -152,7 +161,8 @@ class IL2S(Learner):
                   ``warped_`` says which was kept
     warp_fallback when a fit without a warp keeps a model whose reproductions stray from the demos by more than
                   this fraction of their reach (``_relative_error``: the mean DTW over √(samples per demo), an
-                  RMS distance, over the demos' largest distance to the goal), or one that still strands probe
+                  RMS distance, over the demos' largest distance to the goal) or by more than the demos stray from
+                  one another (their mean pairwise DTW, ``SPREAD_FALLBACK``), or one that still strands probe
                   starts after every other remedy (faster decay, the copies past the slack), it fits again with
                   FALLBACK_WARP (warped and plain copies side by side) and keeps that fit's model if it brings
                   more probe starts home, or as many and reproduces the demos better; ``fallback_`` says what
@@ -205,7 +215,7 @@ class IL2S(Learner):
         "warp_bound": "bound on each coupling layer's log-scale",
         "warp_plain": "with a warp, also train each candidate without it and keep the better (true/false)",
         "warp_fallback": "fit again with warped and plain copies when the reproductions stray by more than this "
-                         "fraction of the demos' reach (0: never)",
+                         "fraction of the demos' reach, or more than the demos from one another (0: never)",
         "compile": "compile the training step: true, false, or auto (fits of at least "
                    f"{COMPILE_STEPS} steps, if a C++ compiler is found)",
     }
@@ -367,8 +377,9 @@ class IL2S(Learner):
 
     def _warp_fallback(self, state, history, demos):
         """``state`` and ``history``, or those of a second fit with FALLBACK_WARP when this fit has no warp and its
-        kept model's relative reproduction error exceeds ``warp_fallback`` or it strands probe starts: the second
-        fit's model if it brings more probe starts home, or as many and reproduces the demos better.
+        kept model's relative reproduction error exceeds ``warp_fallback``, its reproductions stray from the demos
+        farther than SPREAD_FALLBACK times the demos from one another, or it strands probe starts: the second fit's
+        model if it brings more probe starts home, or as many and reproduces the demos better.
 
         A convex V bends the flow wherever the demos' distance to the goal rises and falls, so on a few shapes no
         plain copy follows them; the warp (see ``warp_layers``) does, but costs a fit of twice the copies, and on
@@ -379,21 +390,23 @@ class IL2S(Learner):
         2-core AVX-512 VM lasa/BendedLine seed 0 kept a copy whose V has a valley so narrow that the protocol's Euler
         steps chatter across it (98.7 % of the probes and 95 of 100 random starts home at every rate up to 6α; with
         a tenth of the step, 2α brings them home); its warped fit brings every start home at 30.9 mm against 26.4.
-        The state records both fits' scores (``fallback_scores``), the probe starts each brings home
-        (``fallback_homes``) and which was kept (``fallback_kept``)."""
+        The state records both fits' scores (``fallback_scores``), the demos' spread they were held to
+        (``fallback_spread``), the probe starts each brings home (``fallback_homes``) and which was kept
+        (``fallback_kept``)."""
         limit = float(self.warp_fallback)
         if int(self.warp_layers) or not limit > 0:
             return state, history
         plain, home = _reproduction_error(self._query_path(state), demos), _final_home(state)
+        spread = _demo_spread(demos)
         # an infinite score (a diverging rollout) falls back too
-        if not (_relative_error(plain, demos) > limit or home < 1.0):
+        if not (_relative_error(plain, demos) > limit or plain > SPREAD_FALLBACK * spread or home < 1.0):
             return state, history
         second = type(self)(**{**self.get_params(), **FALLBACK_WARP}).fit(demos)
         warped, second_home = _reproduction_error(second._path, demos), _final_home(second._state)
         better = second_home > home or (second_home == home and warped < plain)
         kept, kept_history = (second._state, second.loss_history_) if better else (state, history)
-        return {**kept, "fallback_scores": np.array([plain, warped]), "fallback_homes": np.array([home, second_home]),
-                "fallback_kept": np.array(better)}, kept_history
+        return {**kept, "fallback_scores": np.array([plain, warped]), "fallback_spread": np.array(spread),
+                "fallback_homes": np.array([home, second_home]), "fallback_kept": np.array(better)}, kept_history
 
     def _faster_decay(self, state: dict[str, np.ndarray], demos) -> dict[str, np.ndarray]:
         """``state`` answering with the smallest α·DECAY_FACTORᵏ that brings every probe start home (α: the
@@ -921,16 +934,35 @@ def _reproduction_error(path, demos) -> float:
     """
     from dsbench.metrics import dtw
 
-    sizes = demos.group_workspace_sizes()
-    weights = np.ones(demos.dim)
-    for (_, idx), size in zip(demos.unit_groups, sizes):
-        weights[idx] = sizes[0] / max(size, 1e-12)
+    weights = _unit_weights(demos)
     errors = []
     for r, demo in zip(_reproductions(path, demos), demos):
         if not np.all(np.isfinite(r)):
             return float("inf")
         errors.append(dtw(r * weights, demo.x * weights))
     return float(np.mean(errors))
+
+
+def _unit_weights(demos) -> np.ndarray:
+    """Per coordinate, the ratio of the first unit group's workspace size to its own group's (1 on one-unit data):
+    scaled by these, an error counts as much in metres as in radians, and is measured in the first unit."""
+    sizes = demos.group_workspace_sizes()
+    weights = np.ones(demos.dim)
+    for (_, idx), size in zip(demos.unit_groups, sizes):
+        weights[idx] = sizes[0] / max(size, 1e-12)
+    return weights
+
+
+def _demo_spread(demos) -> float:
+    """How far the demos stray from one another: their mean pairwise DTW, weighted as ``_reproduction_error``
+    weighs a reproduction against its demo (so the two compare), over every unordered pair (DTW is symmetric);
+    infinite for a single demo, which has no spread to compare with."""
+    from dsbench.metrics import dtw
+
+    weights = _unit_weights(demos)
+    paths = [demo.x * weights for demo in demos]
+    pairs = [dtw(a, b) for i, a in enumerate(paths) for b in paths[i + 1:]]
+    return float(np.mean(pairs)) if pairs else float("inf")
 
 
 def _reproductions(path, demos) -> list[np.ndarray]:

@@ -9,7 +9,7 @@ from dsbench.lasa import load_shape
 from dsbench_il2s.learner import IL2S
 
 TINY = dict(subsample=20, candidates=1, checkpoints=1, far_field="free", seed=0)
-FALLBACK_KEYS = ("fallback_scores", "fallback_homes", "fallback_kept", "warp_plain_fit")
+FALLBACK_KEYS = ("fallback_scores", "fallback_spread", "fallback_homes", "fallback_kept", "warp_plain_fit")
 
 
 @pytest.fixture(scope="module")
@@ -82,6 +82,7 @@ def test_a_plain_fit_that_strands_probe_starts_is_fitted_again_and_the_fit_bring
         nshape, monkeypatch, second_strands):
     # the plain fit reproduces well (no threshold is crossed) but strands half the probe starts; the second fit
     # reproduces worse (1 epoch) and brings every probe home, or (second_strands) reproduces as well and brings fewer
+    monkeypatch.setattr(L, "SPREAD_FALLBACK", np.inf)  # nor the demos' spread
     home = L._final_home
     monkeypatch.setattr(L, "_final_home", lambda state: home(state) - (
         (0.9 if second_strands else 0.0) if "warp_plain_fit" in state else 0.5))
@@ -106,6 +107,7 @@ def test_a_plain_fit_that_strands_probe_starts_is_fitted_again_and_the_fit_bring
 
 def test_a_plain_fit_that_brings_every_probe_home_and_reproduces_well_is_not_fitted_again(nshape, monkeypatch):
     calls = []
+    monkeypatch.setattr(L, "SPREAD_FALLBACK", np.inf)  # NShape's plain fits stray farther than its demos' spread
     monkeypatch.setattr(L, "FALLBACK_WARP", {**L.FALLBACK_WARP, "epochs": 1})
     fit = IL2S.fit
     monkeypatch.setattr(IL2S, "fit", lambda self, demos: calls.append(int(self.warp_layers)) or fit(self, demos))
@@ -122,7 +124,8 @@ def _marking(set_state):
     return wrapped
 
 
-def test_no_second_fit_when_the_first_reproduces_well_enough_or_is_warped(nshape):
+def test_no_second_fit_when_the_first_reproduces_well_enough_or_is_warped(nshape, monkeypatch):
+    monkeypatch.setattr(L, "SPREAD_FALLBACK", np.inf)  # the relative threshold alone (the spread's rule: below)
     plain = _alone(nshape, epochs=2)
     relative = L._relative_error(L._reproduction_error(plain._path, nshape), nshape)
     assert relative > 0
@@ -145,3 +148,35 @@ def test_the_relative_error_is_an_rms_distance_over_the_demos_reach(nshape):
 def test_a_bad_fallback_threshold_is_refused_before_training(bad):
     with pytest.raises(ValueError, match="warp_fallback"):
         IL2S(warp_fallback=bad)._check_params()
+
+
+@pytest.mark.parametrize("margin, falls_back", [(0.999, True), (1.001, False)])
+def test_a_fit_straying_farther_from_the_demos_than_they_do_from_one_another_is_fitted_again(
+        nshape, monkeypatch, margin, falls_back):
+    # under the relative threshold (10: never), the demos' spread alone decides: the rule's factor set just below or
+    # just above the ratio of this fit's reproduction error to the spread
+    monkeypatch.setattr(L, "FALLBACK_WARP", {**L.FALLBACK_WARP, "epochs": 1})
+    plain = _alone(nshape, epochs=2)
+    error, spread = L._reproduction_error(plain._path, nshape), L._demo_spread(nshape)
+    assert L._relative_error(error, nshape) < 10.0 and 0 < spread < np.inf
+    monkeypatch.setattr(L, "SPREAD_FALLBACK", margin * error / spread)
+    model = IL2S(epochs=2, warp_fallback=10.0, **TINY).fit(nshape)
+    if falls_back:
+        assert model.fallback_ != "not needed"
+        assert model.state_dict()["fallback_scores"][0] == error and model.state_dict()["fallback_spread"] == spread
+    else:
+        assert model.fallback_ == "not needed" and not any(k in model.state_dict() for k in FALLBACK_KEYS)
+        _same_state(model, plain)
+
+
+def test_the_demos_spread_is_their_mean_pairwise_dtw_and_infinite_for_one_demo(nshape):
+    from dsbench.data import demo_set
+    from dsbench.metrics import dtw
+
+    demos = list(nshape)[:3]
+    ordered = [dtw(a.x, b.x) for a in demos for b in demos if a is not b]  # both orders: DTW is symmetric
+    three = demo_set("three", [(d.t, d.x) for d in demos])
+    assert L._demo_spread(three) == pytest.approx(np.mean(ordered), rel=1e-12)
+    same = demo_set("same", [(demos[0].t, demos[0].x)] * 2)
+    assert L._demo_spread(same) == 0.0
+    assert L._demo_spread(demo_set("one", [(demos[0].t, demos[0].x)])) == np.inf
